@@ -1,0 +1,629 @@
+//! The shared-memory sample types that the INS stages exchange over iceoryx2, and the services
+//! that carry them.
+//!
+//! Every type here is `#[repr(C)]`, fixed size and plain data (`Copy`, no pointers), so it can be
+//! written once into shared memory and read in place by any process. Each carries a [`Header`]
+//! that traces it back to the IMU sample it derives from, so gaps and latency can be followed end
+//! to end. Type names are pinned with a version (`ins::RawImu/v1`) and every type has a layout
+//! [fingerprint](layout::Layout) that the runtime checks when it opens a service: a stage built
+//! from another version of this crate is refused with a clear error, never misread.
+//!
+//! The services, their names (`ins/v1/…`) and their limits live in one place, [`topics`].
+//!
+//! Units are SI and radians; the navigation frame is ENU, the body frame right-forward-up
+//! (see `ALGORITHMS.md`).
+pub mod layout;
+pub mod topics;
+
+pub use topics::{Delivery, Topic, TopicSpec};
+
+// The derive emits `unsafe impl ZeroCopySend`, naming the trait unqualified.
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Version of the wire protocol; part of every service name.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Identifies the stage that produced a sample (the `stage` field of [`Header`]).
+#[repr(u16)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum StageId {
+    /// Not set.
+    Unknown = 0,
+    /// The sensor driver (simulator or replay).
+    Driver = 1,
+    /// Error compensation.
+    Calibration = 2,
+    /// Coarse/fine leveling and gyrocompassing.
+    Alignment = 3,
+    /// Strapdown attitude update.
+    Attitude = 4,
+    /// Velocity and position update.
+    Navigation = 5,
+    /// Health monitoring.
+    Health = 6,
+    /// The supervisor (`ins`).
+    Supervisor = 7,
+    /// A diagnostic or test tool.
+    Tool = 8,
+}
+
+impl StageId {
+    /// All stage ids, in pipeline order.
+    pub const ALL: [StageId; 9] = [
+        StageId::Unknown,
+        StageId::Driver,
+        StageId::Calibration,
+        StageId::Alignment,
+        StageId::Attitude,
+        StageId::Navigation,
+        StageId::Health,
+        StageId::Supervisor,
+        StageId::Tool,
+    ];
+
+    /// The id from its wire value; `None` for a value this version does not know.
+    pub fn from_wire(value: u16) -> Option<StageId> {
+        Self::ALL.get(value as usize).copied()
+    }
+
+    /// Lower-case name as used in launch files and logs.
+    pub fn name(self) -> &'static str {
+        match self {
+            StageId::Unknown => "unknown",
+            StageId::Driver => "driver",
+            StageId::Calibration => "calibration",
+            StageId::Alignment => "alignment",
+            StageId::Attitude => "attitude",
+            StageId::Navigation => "navigation",
+            StageId::Health => "health",
+            StageId::Supervisor => "supervisor",
+            StageId::Tool => "tool",
+        }
+    }
+}
+
+/// Header flag: the producer will send nothing more on this service (end of a replay).
+pub const HEADER_END_OF_STREAM: u32 = 1;
+
+wire_type! {
+    /// The header every sample carries.
+    pub struct Header as "ins::Header/v1" {
+        /// Sequence number of the IMU sample this sample derives from (the driver's count,
+        /// starting at 0).
+        pub imu_seq: u64,
+        /// Sensor time of that IMU sample (end of its interval) in ns.
+        pub sensor_time_ns: i64,
+        /// Per-publisher sequence number on this service, without gaps: a jump means samples
+        /// were dropped between publisher and subscriber.
+        pub stream_seq: u64,
+        /// CLOCK_MONOTONIC time in ns when the driver published the originating IMU sample.
+        pub origin_mono_ns: u64,
+        /// CLOCK_MONOTONIC time in ns when this sample was published.
+        pub publish_mono_ns: u64,
+        /// Producing stage ([`StageId`] as `u16`).
+        pub stage: u16,
+        /// Padding, zero.
+        pub reserved: u16,
+        /// `HEADER_*` flags.
+        pub flags: u32,
+    }
+}
+
+impl Header {
+    /// The producing stage, if this version knows it.
+    pub fn stage_id(&self) -> Option<StageId> {
+        StageId::from_wire(self.stage)
+    }
+
+    /// Whether the producer marked the end of its stream.
+    pub fn is_end_of_stream(&self) -> bool {
+        self.flags & HEADER_END_OF_STREAM != 0
+    }
+}
+
+/// IMU status flag: an axis was saturated (value clamped at the sensor range).
+pub const IMU_SATURATED: u32 = 1;
+/// IMU status flag: the sample is invalid (the sensor reported an error); do not use it.
+pub const IMU_INVALID: u32 = 2;
+/// IMU status flag: one or more samples are missing before this one.
+pub const IMU_GAP_BEFORE: u32 = 4;
+
+wire_type! {
+    /// One raw IMU increment sample as the driver reads or simulates it, body frame (RFU).
+    pub struct RawImu as "ins::RawImu/v1" {
+        /// Header; `imu_seq` is this sample's own sequence number.
+        pub header: Header,
+        /// Angle increment ∫ω_ib^b dt over the interval [rad].
+        pub dtheta: [f64; 3],
+        /// Velocity increment ∫f^b dt over the interval [m/s].
+        pub dv: [f64; 3],
+        /// Length of the sample interval [s].
+        pub dt: f64,
+        /// `IMU_*` status flags.
+        pub status: u32,
+        /// Padding, zero.
+        pub reserved: u32,
+    }
+}
+
+wire_type! {
+    /// An IMU increment sample after error compensation and mounting correction.
+    pub struct CorrectedImu as "ins::CorrectedImu/v1" {
+        /// Header, copied from the raw sample except `stage`, `stream_seq`, `publish_mono_ns`.
+        pub header: Header,
+        /// Compensated angle increment, body frame [rad].
+        pub dtheta: [f64; 3],
+        /// Compensated velocity increment, body frame [m/s].
+        pub dv: [f64; 3],
+        /// Length of the sample interval [s].
+        pub dt: f64,
+        /// `IMU_*` status flags of the raw sample.
+        pub status: u32,
+        /// Padding, zero.
+        pub reserved: u32,
+        /// Fingerprint of the calibration applied (0: identity).
+        pub calibration_id: u64,
+    }
+}
+
+/// System mode as sequenced by the supervisor (also the alignment phase).
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Mode {
+    /// Nothing commanded yet.
+    Idle = 0,
+    /// Roll and pitch from the mean specific force.
+    CoarseLeveling = 1,
+    /// Leveling feedback loop.
+    FineLeveling = 2,
+    /// Azimuth loop.
+    Gyrocompassing = 3,
+    /// Strapdown navigation.
+    Navigate = 4,
+    /// Stopped after a fault (see the health status).
+    Fault = 5,
+}
+
+impl Mode {
+    /// The mode from its wire value.
+    pub fn from_wire(value: u32) -> Option<Mode> {
+        Some(match value {
+            0 => Mode::Idle,
+            1 => Mode::CoarseLeveling,
+            2 => Mode::FineLeveling,
+            3 => Mode::Gyrocompassing,
+            4 => Mode::Navigate,
+            5 => Mode::Fault,
+            _ => return None,
+        })
+    }
+
+    /// Snake-case name as used in `solution.csv` and launch files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Idle => "idle",
+            Mode::CoarseLeveling => "coarse_leveling",
+            Mode::FineLeveling => "fine_leveling",
+            Mode::Gyrocompassing => "gyrocompassing",
+            Mode::Navigate => "navigate",
+            Mode::Fault => "fault",
+        }
+    }
+}
+
+/// Alignment flag: the current phase has converged by its own measures.
+pub const ALIGN_CONVERGED: u32 = 1;
+/// Alignment flag: motion beyond disturbance detected (the vehicle moves); the attitude was
+/// not updated from it.
+pub const ALIGN_MOTION_DETECTED: u32 = 2;
+/// Alignment flag: result degraded (e.g. gyrocompassing at high latitude), see `reason`.
+pub const ALIGN_DEGRADED: u32 = 4;
+/// Alignment flag: the phase was refused (e.g. gyrocompassing beyond ~80° latitude).
+pub const ALIGN_REFUSED: u32 = 8;
+
+wire_type! {
+    /// State of the alignment after one input sample.
+    pub struct AlignmentState as "ins::AlignmentState/v1" {
+        /// Header of the input sample it was computed from.
+        pub header: Header,
+        /// Current phase ([`Mode`] as `u32`).
+        pub phase: u32,
+        /// `ALIGN_*` flags.
+        pub flags: u32,
+        /// Attitude estimate q_b^n (w, x, y, z).
+        pub q_bn: [f64; 4],
+        /// Roll, pitch, heading [rad] of the estimate.
+        pub euler: [f64; 3],
+        /// 1σ of roll, pitch, heading [rad].
+        pub sigma: [f64; 3],
+        /// Residual horizontal specific force in the computed frame [m/s²].
+        pub residual_accel: f64,
+        /// Recent heading rate of change [rad/s] (convergence of the azimuth loop).
+        pub heading_rate: f64,
+        /// Sample time spent in the current phase [s].
+        pub time_in_phase: f64,
+        /// Reason code for `ALIGN_DEGRADED`/`ALIGN_REFUSED`/`ALIGN_MOTION_DETECTED` (0: none).
+        pub reason: u32,
+        /// Padding, zero.
+        pub reserved: u32,
+    }
+}
+
+wire_type! {
+    /// Attitude after one strapdown update, and the specific-force velocity increment in the
+    /// navigation frame for the navigation stage.
+    pub struct AttitudeSample as "ins::AttitudeSample/v1" {
+        /// Header of the input sample.
+        pub header: Header,
+        /// Attitude q_b^n (w, x, y, z).
+        pub q_bn: [f64; 4],
+        /// Rotation- and sculling-compensated specific-force velocity increment in the
+        /// navigation frame [m/s].
+        pub dv_n: [f64; 3],
+        /// Sample interval [s].
+        pub dt: f64,
+        /// Mode ([`Mode`] as `u32`).
+        pub mode: u32,
+        /// Padding, zero.
+        pub reserved: u32,
+    }
+}
+
+/// Navigation flag: the vertical channel holds a height (no height aiding).
+pub const NAV_HEIGHT_HELD: u32 = 1;
+/// Navigation flag: the vertical channel is damped by height aiding.
+pub const NAV_HEIGHT_AIDED: u32 = 2;
+/// Navigation flag: an input problem (gap, invalid sample) affected this solution.
+pub const NAV_INPUT_DEGRADED: u32 = 4;
+/// Navigation flag: the state was restored from a previous instance after a restart.
+pub const NAV_RESTORED: u32 = 8;
+
+/// Capacity of [`NavSolution::state`] in `f64` words.
+pub const NAV_STATE_WORDS: usize = 64;
+
+wire_type! {
+    /// Navigation solution, with the full internal state a restarted stage needs to resume.
+    pub struct NavSolution as "ins::NavSolution/v1" {
+        /// Header of the input sample.
+        pub header: Header,
+        /// Geodetic latitude [rad].
+        pub lat: f64,
+        /// Longitude [rad].
+        pub lon: f64,
+        /// Height above the ellipsoid [m].
+        pub height: f64,
+        /// Velocity East, North, Up [m/s].
+        pub vel_enu: [f64; 3],
+        /// Attitude q_b^n (w, x, y, z).
+        pub q_bn: [f64; 4],
+        /// Roll, pitch, true heading [rad].
+        pub euler: [f64; 3],
+        /// Mode ([`Mode`] as `u32`).
+        pub mode: u32,
+        /// `NAV_*` flags.
+        pub flags: u32,
+        /// Number of valid words in `state`.
+        pub state_len: u32,
+        /// Version of the state layout in `state`.
+        pub state_version: u32,
+        /// Opaque mechanization state (see the navigation core), 8 × 8 words.
+        pub state: [[f64; 8]; 8],
+    }
+}
+
+/// Mode command flag: `attitude`/`position`/`velocity` carry the initial state to start from.
+pub const CMD_HAS_INITIAL_STATE: u32 = 1;
+
+wire_type! {
+    /// A mode command from the supervisor.
+    pub struct ModeCommand as "ins::ModeCommand/v1" {
+        /// Header; `imu_seq` is the first IMU sample the command applies to.
+        pub header: Header,
+        /// Increasing command number.
+        pub command_id: u64,
+        /// Commanded mode ([`Mode`] as `u32`).
+        pub mode: u32,
+        /// `CMD_*` flags.
+        pub flags: u32,
+        /// Initial attitude q_b^n (w, x, y, z).
+        pub q_bn: [f64; 4],
+        /// Initial latitude, longitude [rad], height [m].
+        pub position: [f64; 3],
+        /// Initial velocity East, North, Up [m/s].
+        pub vel_enu: [f64; 3],
+    }
+}
+
+wire_type! {
+    /// An external height measurement (barometric or radio altimeter).
+    pub struct HeightAiding as "ins::HeightAiding/v1" {
+        /// Header; `sensor_time_ns` is the measurement time.
+        pub header: Header,
+        /// Height above the ellipsoid [m].
+        pub height: f64,
+        /// 1σ of the measurement [m].
+        pub sigma: f64,
+    }
+}
+
+/// Stage lifecycle state reported in the heartbeat.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum StageState {
+    /// Creating its ports.
+    Starting = 0,
+    /// Connected to all inputs: ready for lossless data.
+    Ready = 1,
+    /// Processing samples.
+    Running = 2,
+    /// Saw the end of its input stream and flushed its outputs.
+    Finished = 3,
+    /// Shutting down after a termination request.
+    Stopping = 4,
+    /// Stopped after an error.
+    Failed = 5,
+}
+
+impl StageState {
+    /// The state from its wire value.
+    pub fn from_wire(value: u32) -> Option<StageState> {
+        Some(match value {
+            0 => StageState::Starting,
+            1 => StageState::Ready,
+            2 => StageState::Running,
+            3 => StageState::Finished,
+            4 => StageState::Stopping,
+            5 => StageState::Failed,
+            _ => return None,
+        })
+    }
+}
+
+/// Maximum length of [`Heartbeat::instance`] in bytes.
+pub const INSTANCE_NAME_LEN: usize = 32;
+
+wire_type! {
+    /// Periodic liveness and statistics report of one stage.
+    pub struct Heartbeat as "ins::Heartbeat/v1" {
+        /// Header; `imu_seq`/`sensor_time_ns` of the last input processed.
+        pub header: Header,
+        /// Instance name of the stage (UTF-8, zero-padded), as named in the launch file.
+        pub instance: [u8; INSTANCE_NAME_LEN],
+        /// Process id.
+        pub pid: u32,
+        /// Lifecycle state ([`StageState`] as `u32`).
+        pub state: u32,
+        /// Heartbeat counter of this instance.
+        pub beat: u64,
+        /// Samples received on all inputs.
+        pub received: u64,
+        /// Samples published on all outputs.
+        pub published: u64,
+        /// Samples lost: sequence gaps seen on inputs plus deliveries a publisher gave up.
+        pub dropped: u64,
+        /// Errors (bad samples, failed sends).
+        pub errors: u64,
+        /// Mean processing time per wake-up over the last heartbeat period [ns].
+        pub proc_mean_ns: u64,
+        /// Maximum processing time per wake-up over the last heartbeat period [ns].
+        pub proc_max_ns: u64,
+    }
+}
+
+impl Heartbeat {
+    /// Sets the instance name, truncated to [`INSTANCE_NAME_LEN`] bytes on a char boundary.
+    pub fn set_instance(&mut self, name: &str) {
+        self.instance = [0; INSTANCE_NAME_LEN];
+        let mut end = name.len().min(INSTANCE_NAME_LEN);
+        while !name.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.instance[..end].copy_from_slice(&name.as_bytes()[..end]);
+    }
+
+    /// The instance name.
+    pub fn instance_name(&self) -> &str {
+        let end = self
+            .instance
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(INSTANCE_NAME_LEN);
+        std::str::from_utf8(&self.instance[..end]).unwrap_or("<invalid utf-8>")
+    }
+}
+
+/// Health level: everything nominal.
+pub const HEALTH_OK: u32 = 0;
+/// Health level: degraded (gaps, high latency, a stage restarting), the solution goes on.
+pub const HEALTH_DEGRADED: u32 = 1;
+/// Health level: a fault the supervisor must act on (IMU stream stopped, stage stale).
+pub const HEALTH_FAULT: u32 = 2;
+
+/// Health problem: the IMU stream stopped (no sample within the timeout).
+pub const PROBLEM_IMU_STOPPED: u32 = 1;
+/// Health problem: a stage's heartbeat is stale.
+pub const PROBLEM_STAGE_STALE: u32 = 2;
+/// Health problem: gaps in the IMU stream.
+pub const PROBLEM_IMU_GAPS: u32 = 4;
+/// Health problem: IMU saturated or invalid samples.
+pub const PROBLEM_IMU_STATUS: u32 = 8;
+/// Health problem: samples dropped between stages.
+pub const PROBLEM_DROPPED: u32 = 16;
+/// Health problem: end-to-end latency above its limit.
+pub const PROBLEM_LATENCY: u32 = 32;
+
+/// Number of stage slots in [`HealthStatus`], indexed by [`StageId`] as `usize`.
+pub const HEALTH_STAGE_SLOTS: usize = 9;
+
+wire_type! {
+    /// Health of one stage as seen by the health monitor.
+    pub struct StageHealth as "ins::StageHealth/v1" {
+        /// Whether a heartbeat of this stage was ever seen (1) or not (0).
+        pub seen: u32,
+        /// Whether the heartbeat is stale (1) or fresh (0).
+        pub stale: u32,
+        /// Last reported [`StageState`].
+        pub state: u32,
+        /// Process id of the last heartbeat.
+        pub pid: u32,
+        /// Age of the last heartbeat [ns].
+        pub heartbeat_age_ns: u64,
+        /// Last reported processing time, mean [ns].
+        pub proc_mean_ns: u64,
+        /// Last reported processing time, max [ns].
+        pub proc_max_ns: u64,
+        /// Last reported dropped count.
+        pub dropped: u64,
+        /// Last reported error count.
+        pub errors: u64,
+    }
+}
+
+wire_type! {
+    /// System health as published by the health stage.
+    pub struct HealthStatus as "ins::HealthStatus/v1" {
+        /// Header of the last IMU sample seen.
+        pub header: Header,
+        /// `HEALTH_*` level.
+        pub level: u32,
+        /// `PROBLEM_*` bits.
+        pub problems: u32,
+        /// Measured IMU sample rate over the last window [Hz] (sample time).
+        pub imu_rate_hz: f64,
+        /// IMU samples seen.
+        pub imu_samples: u64,
+        /// Gaps in the IMU stream (flagged or sequence jumps).
+        pub imu_gaps: u64,
+        /// Saturated or invalid IMU samples.
+        pub imu_bad_status: u64,
+        /// End-to-end latency driver → navigation, p50 over the last window [ns].
+        pub latency_p50_ns: u64,
+        /// End-to-end latency driver → navigation, p99 over the last window [ns].
+        pub latency_p99_ns: u64,
+        /// Per-stage health, indexed by [`StageId`].
+        pub stages: [StageHealth; HEALTH_STAGE_SLOTS],
+    }
+}
+
+/// A sample that carries a [`Header`].
+pub trait Stamped {
+    /// The header.
+    fn header(&self) -> &Header;
+    /// The header, for the publisher to fill in.
+    fn header_mut(&mut self) -> &mut Header;
+}
+
+macro_rules! stamped {
+    ($($t:ty),*) => {
+        $(impl Stamped for $t {
+            fn header(&self) -> &Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.header
+            }
+        })*
+    };
+}
+stamped!(
+    RawImu,
+    CorrectedImu,
+    AlignmentState,
+    AttitudeSample,
+    NavSolution,
+    ModeCommand,
+    HeightAiding,
+    Heartbeat,
+    HealthStatus
+);
+
+#[cfg(test)]
+mod tests {
+    use super::layout::Layout;
+    use super::*;
+
+    #[test]
+    fn fingerprints_differ_between_types() {
+        let all = [
+            Header::FINGERPRINT,
+            RawImu::FINGERPRINT,
+            CorrectedImu::FINGERPRINT,
+            AlignmentState::FINGERPRINT,
+            AttitudeSample::FINGERPRINT,
+            NavSolution::FINGERPRINT,
+            ModeCommand::FINGERPRINT,
+            HeightAiding::FINGERPRINT,
+            Heartbeat::FINGERPRINT,
+            HealthStatus::FINGERPRINT,
+        ];
+        for (i, a) in all.iter().enumerate() {
+            for b in &all[i + 1..] {
+                assert_ne!(a, b);
+            }
+        }
+    }
+
+    // Two structs of identical size whose fields are swapped must not share a fingerprint:
+    // this is exactly the case iceoryx2's own type check lets through.
+    wire_type! {
+        /// Test type.
+        pub struct SwapA as "ins::Swap/v1" {
+            /// a
+            pub a: u64,
+            /// b
+            pub b: f64,
+        }
+    }
+    wire_type! {
+        /// Test type.
+        pub struct SwapB as "ins::Swap/v1" {
+            /// b
+            pub b: f64,
+            /// a
+            pub a: u64,
+        }
+    }
+
+    #[test]
+    fn swapped_fields_change_the_fingerprint() {
+        assert_eq!(size_of::<SwapA>(), size_of::<SwapB>());
+        assert_ne!(SwapA::FINGERPRINT, SwapB::FINGERPRINT);
+    }
+
+    #[test]
+    fn types_are_fixed_size_and_aligned() {
+        assert_eq!(size_of::<Header>(), 48);
+        assert_eq!(size_of::<RawImu>() % 8, 0);
+        assert!(size_of::<NavSolution>() < 4096);
+        assert!(size_of::<HealthStatus>() < 4096);
+    }
+
+    #[test]
+    fn heartbeat_instance_name_round_trip_and_truncation() {
+        let mut hb = Heartbeat::default();
+        hb.set_instance("navigation");
+        assert_eq!(hb.instance_name(), "navigation");
+        let long = "é".repeat(40);
+        hb.set_instance(&long);
+        assert_eq!(hb.instance_name().len() % 2, 0);
+        assert!(hb.instance_name().len() <= INSTANCE_NAME_LEN);
+    }
+
+    #[test]
+    fn wire_enums_round_trip() {
+        for m in [
+            Mode::Idle,
+            Mode::CoarseLeveling,
+            Mode::FineLeveling,
+            Mode::Gyrocompassing,
+            Mode::Navigate,
+            Mode::Fault,
+        ] {
+            assert_eq!(Mode::from_wire(m as u32), Some(m));
+        }
+        assert_eq!(Mode::from_wire(99), None);
+        for s in StageId::ALL {
+            assert_eq!(StageId::from_wire(s as u16), Some(s));
+        }
+    }
+}

@@ -1,0 +1,172 @@
+//! Pieces shared by the aligners: coarse leveling, strapdown propagation on a fixed site,
+//! noise estimation, heading history and the 1σ formulas.
+
+use std::collections::VecDeque;
+
+use ins_driver::ImuRecord;
+use ins_navmath::rotation::{Euler, rotation_vector_to_quat, wrap_pi};
+use nalgebra::{UnitQuaternion, Vector3};
+
+/// Roll and pitch from the mean specific force, heading from the mean angular rate once
+/// leveled (`ALGORITHMS.md`, alignment 1 and the analytic version of 3).
+///
+/// f^b = C_n^b [0, 0, g] is the third row of C_b^n times g, so θ = atan2(f_y, √(f_x² + f_z²)),
+/// γ = −atan2(f_x, f_z). With ψ = 0 the leveled frame sees the horizontal Earth rate rotated by
+/// −ψ, so ψ = atan2(−ω_E0, ω_N0).
+pub fn coarse_attitude(mean_specific_force: &Vector3<f64>, mean_rate: &Vector3<f64>) -> Euler {
+    let f = mean_specific_force;
+    let pitch = f.y.atan2(f.x.hypot(f.z));
+    let roll = -f.x.atan2(f.z);
+    let level = Euler::new(roll, pitch, 0.0).to_dcm();
+    let w0 = level * mean_rate;
+    Euler::new(roll, pitch, (-w0.x).atan2(w0.y))
+}
+
+/// The naive alignment: [`coarse_attitude`] of the mean of all samples, without any loop.
+/// On a rocking vehicle this is what the fine alignment must beat.
+pub fn naive_average_attitude<'a, I>(samples: I) -> Option<Euler>
+where
+    I: IntoIterator<Item = &'a ImuRecord>,
+{
+    let mut c = CoarseSums::default();
+    for s in samples {
+        c.add(s);
+    }
+    c.attitude()
+}
+
+/// Sums of the coarse-leveling phase.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct CoarseSums {
+    pub dv: Vector3<f64>,
+    pub dtheta: Vector3<f64>,
+    pub t: f64,
+}
+
+impl CoarseSums {
+    pub fn add(&mut self, s: &ImuRecord) {
+        self.dv += Vector3::from(s.dv);
+        self.dtheta += Vector3::from(s.dtheta);
+        self.t += s.dt;
+    }
+
+    pub fn attitude(&self) -> Option<Euler> {
+        (self.t > 0.0).then(|| coarse_attitude(&(self.dv / self.t), &(self.dtheta / self.t)))
+    }
+}
+
+/// White-noise densities from first differences of the increments:
+/// var(Δx_k − Δx_{k−1}) = 2 σ²_Δx for white noise, and N = σ_Δx / √dt.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct NoiseEstimator {
+    prev: Option<(Vector3<f64>, Vector3<f64>)>,
+    sum_th: f64,
+    sum_v: f64,
+    sum_dt: f64,
+    n: f64,
+}
+
+impl NoiseEstimator {
+    pub fn add(&mut self, th: &Vector3<f64>, v: &Vector3<f64>, dt: f64) {
+        if let Some((pth, pv)) = self.prev {
+            self.sum_th += (th - pth).norm_squared() / 3.0;
+            self.sum_v += (v - pv).norm_squared() / 3.0;
+            self.sum_dt += dt;
+            self.n += 1.0;
+        }
+        self.prev = Some((*th, *v));
+    }
+
+    /// Angle random walk [rad/√s].
+    pub fn arw(&self) -> f64 {
+        if self.n < 1.0 {
+            return 0.0;
+        }
+        let dt = self.sum_dt / self.n;
+        (self.sum_th / self.n / 2.0 / dt).sqrt()
+    }
+
+    /// Velocity random walk [m/s/√s].
+    pub fn vrw(&self) -> f64 {
+        if self.n < 1.0 {
+            return 0.0;
+        }
+        let dt = self.sum_dt / self.n;
+        (self.sum_v / self.n / 2.0 / dt).sqrt()
+    }
+}
+
+/// Heading once per block over the last minute, for the heading rate.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct HeadingHistory {
+    items: VecDeque<(f64, f64)>,
+}
+
+/// Window of the heading rate [s].
+pub(crate) const HEADING_WINDOW_S: f64 = 60.0;
+
+impl HeadingHistory {
+    pub fn clear(&mut self) {
+        self.items.clear();
+    }
+
+    pub fn push(&mut self, t: f64, heading: f64) {
+        self.items.push_back((t, heading));
+        while self
+            .items
+            .front()
+            .is_some_and(|(t0, _)| t - t0 > HEADING_WINDOW_S)
+        {
+            self.items.pop_front();
+        }
+    }
+
+    /// Spread (standard deviation) of the headings in the window around their mean [rad].
+    pub fn spread(&self) -> f64 {
+        let n = self.items.len();
+        if n < 3 {
+            return 0.0;
+        }
+        let h0 = self.items[0].1;
+        let d: Vec<f64> = self.items.iter().map(|(_, h)| wrap_pi(h - h0)).collect();
+        let m = d.iter().sum::<f64>() / n as f64;
+        (d.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (n - 1) as f64).sqrt()
+    }
+
+    /// Heading change over the window divided by its length [rad/s] (0 until 2 entries).
+    pub fn rate(&self) -> f64 {
+        match (self.items.front(), self.items.back()) {
+            (Some((t0, h0)), Some((t1, h1))) if t1 > t0 => wrap_pi(h1 - h0) / (t1 - t0),
+            _ => 0.0,
+        }
+    }
+}
+
+/// Strapdown attitude update on a fixed site: q ← q(−ζ) ∘ q ∘ q(φ), with the two-sample
+/// coning term φ = Δθ_k + Δθ_{k−1} × Δθ_k / 12 and ζ = ω_ie^n dt (`ALGORITHMS.md`).
+/// Returns the specific-force velocity increment in the navigation frame (rotation and
+/// sculling compensated), computed with the attitude before the update.
+pub(crate) fn propagate(
+    q: &mut UnitQuaternion<f64>,
+    w_ie: &Vector3<f64>,
+    th: &Vector3<f64>,
+    v: &Vector3<f64>,
+    prev_th: &Vector3<f64>,
+    prev_v: &Vector3<f64>,
+    dt: f64,
+) -> Vector3<f64> {
+    let zeta = w_ie * dt;
+    let dv_b = v + 0.5 * th.cross(v) + (prev_th.cross(v) + prev_v.cross(th)) / 12.0;
+    let c_dv = *q * dv_b;
+    let dv_n = c_dv - 0.5 * zeta.cross(&c_dv);
+    let phi = th + prev_th.cross(th) / 12.0;
+    *q = rotation_vector_to_quat(&(-zeta)) * *q * rotation_vector_to_quat(&phi);
+    dv_n
+}
+
+/// Decay of an initial error through the third-order loop with a triple-ish pole at ω:
+/// e^{−ωt}(1 + ωt + (ωt)²/2).
+pub(crate) fn loop_decay(omega: f64, t: f64) -> f64 {
+    let x = omega * t.max(0.0);
+    (-x).exp() * (1.0 + x + 0.5 * x * x)
+}

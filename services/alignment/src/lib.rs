@@ -1,0 +1,381 @@
+//! ins-alignment: alignment on a stationary base (`ALGORITHMS.md`, lectures 18–20).
+//!
+//! Phases: coarse leveling (roll and pitch from the mean specific force, with an analytic
+//! first heading), fine leveling (third-order feedback loops on the computed frame), and
+//! gyrocompassing (the azimuth loop, started from the analytic heading). The algorithm reports
+//! after every sample whether its current phase has converged, but never changes phase by
+//! itself: the supervisor calls [`FineAligner::command_phase`] from those reports.
+//!
+//! A process drives it like this:
+//!
+//! ```no_run
+//! use ins_alignment::{AlignmentConfig, Phase, Site, aligner_by_name};
+//! # fn samples() -> Vec<ins_driver::ImuRecord> { Vec::new() }
+//! let site = Site::from_degrees(34.246048, 108.909664, 380.0);
+//! let mut aligner = aligner_by_name("loop", site, AlignmentConfig::default()).unwrap();
+//! for sample in samples() {
+//!     let report = aligner.step(&sample);
+//!     if report.converged && report.phase == Phase::CoarseLeveling {
+//!         aligner.command_phase(Phase::FineLeveling).unwrap();
+//!     }
+//!     // ... publish `report` ...
+//! }
+//! ```
+//!
+//! [`run_default_alignment`] sequences the phases on sample time with the default schedule;
+//! tests use it and the supervisor can use it as its reference.
+
+mod common;
+mod detector;
+
+mod loops;
+
+use std::fmt;
+
+use ins_driver::ImuRecord;
+use ins_navmath::rotation::Euler;
+use nalgebra::UnitQuaternion;
+
+pub use common::{coarse_attitude, naive_average_attitude};
+pub use detector::MotionThresholds;
+pub use loops::{LoopAligner, loop_gains};
+
+/// Latitude beyond which gyrocompassing is flagged degraded [rad] (80°).
+pub const DEGRADED_LATITUDE: f64 = 80.0 * std::f64::consts::PI / 180.0;
+/// Latitude beyond which gyrocompassing is refused [rad] (88°).
+pub const REFUSED_LATITUDE: f64 = 88.0 * std::f64::consts::PI / 180.0;
+
+/// The alignment site (known position, zero velocity).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Site {
+    /// Geodetic latitude [rad].
+    pub latitude: f64,
+    /// Longitude [rad] (not used by the stationary alignment; carried for the navigator).
+    pub longitude: f64,
+    /// Height above the ellipsoid [m].
+    pub height: f64,
+}
+
+impl Site {
+    /// Site from degrees and metres.
+    pub fn from_degrees(latitude_deg: f64, longitude_deg: f64, height_m: f64) -> Self {
+        Self {
+            latitude: latitude_deg.to_radians(),
+            longitude: longitude_deg.to_radians(),
+            height: height_m,
+        }
+    }
+}
+
+/// Alignment phase (names as in `ALGORITHMS.md` and the `messages` `Mode`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Phase {
+    /// Roll and pitch from the mean specific force.
+    CoarseLeveling,
+    /// Leveling loops on the computed frame.
+    FineLeveling,
+    /// Azimuth loop.
+    Gyrocompassing,
+}
+
+impl Phase {
+    /// Snake-case name as used in logs and the launch file.
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::CoarseLeveling => "coarse_leveling",
+            Phase::FineLeveling => "fine_leveling",
+            Phase::Gyrocompassing => "gyrocompassing",
+        }
+    }
+}
+
+/// Why motion beyond disturbance was declared.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum MotionReason {
+    /// The 1-s mean specific force turned away from the reference direction [rad].
+    SpecificForceDirection(f64),
+    /// The 1-s mean specific-force magnitude differs from gravity [m/s²].
+    SpecificForceMagnitude(f64),
+    /// The 1-s mean angular rate exceeds the disturbance threshold [rad/s].
+    Rotation(f64),
+    /// The loop velocity (integrated horizontal specific force) grew beyond disturbance [m/s].
+    Velocity(f64),
+}
+
+impl MotionReason {
+    /// Numeric code for the wire sample's `reason` field (1..=4).
+    pub fn code(&self) -> u32 {
+        match self {
+            MotionReason::SpecificForceDirection(_) => 1,
+            MotionReason::SpecificForceMagnitude(_) => 2,
+            MotionReason::Rotation(_) => 3,
+            MotionReason::Velocity(_) => 4,
+        }
+    }
+}
+
+impl fmt::Display for MotionReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            MotionReason::SpecificForceDirection(a) => {
+                write!(
+                    f,
+                    "specific force turned by {:.2}° from the parked direction",
+                    a.to_degrees()
+                )
+            }
+            MotionReason::SpecificForceMagnitude(d) => {
+                write!(
+                    f,
+                    "specific force magnitude differs from gravity by {d:.3} m/s²"
+                )
+            }
+            MotionReason::Rotation(w) => write!(f, "body rotates at {:.2}°/s", w.to_degrees()),
+            MotionReason::Velocity(v) => write!(f, "integrated velocity reached {v:.2} m/s"),
+        }
+    }
+}
+
+/// Why the heading is degraded or refused.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum HeadingLimitation {
+    /// |latitude| beyond [`DEGRADED_LATITUDE`]: the horizontal Earth rate U cos φ is small and
+    /// the heading error δω_E/(U cos φ) large.
+    HighLatitude(f64),
+    /// |latitude| beyond [`REFUSED_LATITUDE`]: autonomous gyrocompassing is impossible; the
+    /// azimuth loop is not run.
+    NearPole(f64),
+}
+
+impl HeadingLimitation {
+    /// Numeric code for the wire sample's `reason` field (16, 17).
+    pub fn code(&self) -> u32 {
+        match self {
+            HeadingLimitation::HighLatitude(_) => 16,
+            HeadingLimitation::NearPole(_) => 17,
+        }
+    }
+}
+
+impl fmt::Display for HeadingLimitation {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            HeadingLimitation::HighLatitude(l) => write!(
+                f,
+                "latitude {:.2}° is beyond ±80°: horizontal Earth rate only {:.2} °/h, heading degraded",
+                l.to_degrees(),
+                ins_navmath::earth::EARTH_RATE * l.cos() * 180.0 / std::f64::consts::PI * 3600.0
+            ),
+            HeadingLimitation::NearPole(l) => write!(
+                f,
+                "latitude {:.2}° is beyond ±88°: autonomous gyrocompassing is impossible, heading not estimated",
+                l.to_degrees()
+            ),
+        }
+    }
+}
+
+/// The alignment state after one input sample.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AlignmentReport {
+    /// Sensor time at the end of the sample [s].
+    pub t: f64,
+    /// Current phase.
+    pub phase: Phase,
+    /// Attitude estimate q_b^n.
+    pub attitude: UnitQuaternion<f64>,
+    /// The same as roll, pitch, heading [rad].
+    pub euler: Euler,
+    /// 1σ of roll, pitch, heading [rad].
+    pub sigma: [f64; 3],
+    /// Residual horizontal specific force in the computed frame, 1-s mean [m/s²].
+    pub residual_accel: f64,
+    /// Heading rate of change over the last minute [rad/s] (convergence of the azimuth loop).
+    pub heading_rate: f64,
+    /// Sample time spent in the current phase [s].
+    pub time_in_phase: f64,
+    /// The current phase has converged by its own measures.
+    pub converged: bool,
+    /// Motion beyond disturbance, latched since it was detected; the attitude is then only
+    /// propagated by the gyros and no loop correction is applied.
+    pub motion: Option<MotionReason>,
+    /// The heading is degraded (high latitude) or refused (near the pole).
+    pub heading_limitation: Option<HeadingLimitation>,
+}
+
+impl AlignmentReport {
+    /// Whether gyrocompassing is refused (see [`HeadingLimitation::NearPole`]).
+    pub fn refused(&self) -> bool {
+        matches!(
+            self.heading_limitation,
+            Some(HeadingLimitation::NearPole(_))
+        )
+    }
+}
+
+/// A phase command the aligner cannot follow.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PhaseError {
+    /// The transition is not one of coarse → fine → gyrocompass, or back to coarse.
+    #[error("cannot go from {from} to {to}: the phases run coarse_leveling → fine_leveling → gyrocompassing (any phase may restart at coarse_leveling)", from = .from.name(), to = .to.name())]
+    Order {
+        /// Current phase.
+        from: Phase,
+        /// Requested phase.
+        to: Phase,
+    },
+    /// Coarse leveling has not seen enough samples to give an attitude.
+    #[error("coarse leveling has no samples yet (needs at least {needed_s} s of data)")]
+    NoCoarseData {
+        /// Minimum coarse time [s].
+        needed_s: f64,
+    },
+}
+
+/// Tunables of the aligners, with defaults for a navigation-grade IMU on a parked vehicle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AlignmentConfig {
+    /// Expected residual accelerometer bias, 1σ [m/s²] (sets the tilt 1σ floor δa/g).
+    pub accel_bias_sigma: f64,
+    /// Expected residual gyro drift, 1σ [rad/s] (sets the heading 1σ floor δω/(U cos φ)).
+    pub gyro_bias_sigma: f64,
+    /// Natural frequency of the fine-leveling loops [rad/s].
+    pub leveling_bandwidth: f64,
+    /// Natural frequency of the gyrocompass loop [rad/s] (low: filters the rocking).
+    pub gyrocompass_bandwidth: f64,
+    /// Damping ratio of the complex pole pair of every loop.
+    pub damping: f64,
+    /// Coarse leveling has converged after this much sample time [s].
+    pub coarse_time_s: f64,
+    /// Fine leveling has converged after this much sample time (at least) [s].
+    pub fine_time_s: f64,
+    /// Motion-detection thresholds.
+    pub motion: MotionThresholds,
+}
+
+impl AlignmentConfig {
+    /// Defaults for a tactical-grade IMU (1 mg, 1 °/h): same loops, larger 1σ floors.
+    pub fn tactical() -> Self {
+        Self {
+            accel_bias_sigma: 1e-3 * 9.80665,
+            gyro_bias_sigma: 1.0_f64.to_radians() / 3600.0,
+            ..Self::default()
+        }
+    }
+}
+
+impl Default for AlignmentConfig {
+    /// Navigation grade: 50 µg, 0.01 °/h; loops at 0.1 rad/s (leveling) and 0.02 rad/s
+    /// (gyrocompass), damping 0.707; coarse 10 s, fine leveling 60 s.
+    fn default() -> Self {
+        Self {
+            accel_bias_sigma: 50e-6 * 9.80665,
+            gyro_bias_sigma: 0.01_f64.to_radians() / 3600.0,
+            leveling_bandwidth: 0.1,
+            gyrocompass_bandwidth: 0.02,
+            damping: std::f64::consts::FRAC_1_SQRT_2,
+            coarse_time_s: 10.0,
+            fine_time_s: 60.0,
+            motion: MotionThresholds::default(),
+        }
+    }
+}
+
+/// The interface of a fine aligner, so that the launch file can choose one by name
+/// ([`aligner_by_name`]). Every implementation runs all three phases.
+pub trait FineAligner: Send {
+    /// Implementation name as used in the launch file (`"loop"`).
+    fn name(&self) -> &'static str;
+    /// Processes one IMU sample (compensated increments, body frame) and reports.
+    fn step(&mut self, sample: &ImuRecord) -> AlignmentReport;
+    /// Switches phase (supervisor decision). Coarse → fine → gyrocompass, or back to coarse
+    /// (a restart: everything is forgotten).
+    fn command_phase(&mut self, phase: Phase) -> Result<(), PhaseError>;
+    /// Current phase.
+    fn phase(&self) -> Phase;
+}
+
+/// Unknown aligner name.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error(
+    "unknown aligner `{0}`: expected `loop` (a Kalman-filter aligner is planned behind the same trait)"
+)]
+pub struct UnknownAligner(pub String);
+
+/// The aligner implementation named `name` (`"loop"`).
+pub fn aligner_by_name(
+    name: &str,
+    site: Site,
+    config: AlignmentConfig,
+) -> Result<Box<dyn FineAligner>, UnknownAligner> {
+    match name {
+        "loop" => Ok(Box::new(LoopAligner::new(site, config))),
+
+        other => Err(UnknownAligner(other.to_string())),
+    }
+}
+
+/// Outcome of [`run_default_alignment`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct AlignmentOutcome {
+    /// The last report (end of the data or the moment motion was detected).
+    pub last: AlignmentReport,
+    /// The last report of every phase that ran, in order.
+    pub phase_ends: Vec<AlignmentReport>,
+    /// Sample time at which motion was first reported, if it was.
+    pub motion_at: Option<f64>,
+}
+
+/// Runs an aligner over `samples` with the default schedule on sample time: coarse leveling
+/// until it reports converged (config `coarse_time_s`), fine leveling until converged
+/// (`fine_time_s` and settled residual), then gyrocompassing to the end of the data (ten
+/// minutes of data is the design case). Stops at the first motion report.
+pub fn run_default_alignment_with<I>(
+    aligner: &mut dyn FineAligner,
+    samples: I,
+) -> Option<AlignmentOutcome>
+where
+    I: IntoIterator<Item = ImuRecord>,
+{
+    let mut last: Option<AlignmentReport> = None;
+    let mut phase_ends = Vec::new();
+    for s in samples {
+        let r = aligner.step(&s);
+        if r.motion.is_some() {
+            phase_ends.push(r);
+            return Some(AlignmentOutcome {
+                last: r,
+                phase_ends,
+                motion_at: Some(r.t),
+            });
+        }
+        let next = match (r.phase, r.converged) {
+            (Phase::CoarseLeveling, true) => Some(Phase::FineLeveling),
+            (Phase::FineLeveling, true) if !r.refused() => Some(Phase::Gyrocompassing),
+            _ => None,
+        };
+        if let Some(p) = next {
+            phase_ends.push(r);
+            // The transitions above are always valid for a converged phase.
+            let _ = aligner.command_phase(p);
+        }
+        last = Some(r);
+    }
+    let last = last?;
+    phase_ends.push(last);
+    Some(AlignmentOutcome {
+        last,
+        phase_ends,
+        motion_at: None,
+    })
+}
+
+/// [`run_default_alignment_with`] using the loop aligner with the default configuration.
+/// `None` when there are no samples.
+pub fn run_default_alignment<I>(samples: I, site: Site) -> Option<AlignmentOutcome>
+where
+    I: IntoIterator<Item = ImuRecord>,
+{
+    let mut a = LoopAligner::new(site, AlignmentConfig::default());
+    run_default_alignment_with(&mut a, samples)
+}

@@ -1,0 +1,66 @@
+//! The real laser-gyro recording of a rocking parked vehicle (PSINS sample data).
+
+use ins_alignment::{Site, naive_average_attitude, run_default_alignment};
+use ins_driver::{Format, ImuRecord, Replay, ReplayConfig};
+use ins_navmath::rotation::wrap_pi;
+
+const FILE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../../shared/data/psins-lasergyro/lasergyro.imu"
+);
+
+fn read() -> Vec<ImuRecord> {
+    let replay =
+        Replay::open(FILE, Format::Psins, ReplayConfig::default()).expect("open lasergyro.imu");
+    replay.map(|r| r.expect("valid sample")).collect()
+}
+
+#[test]
+fn default_alignment_finds_the_reference_heading_and_averaging_does_not() {
+    let data = read();
+    // Site from the README (the header's heading is not used).
+    let site = Site::from_degrees(34.246048, 108.909664, 380.0);
+    let out = run_default_alignment(data.iter().copied(), site).expect("samples");
+    assert!(
+        out.motion_at.is_none(),
+        "rocking reported as motion: {:?}",
+        out.last.motion
+    );
+    let h = out.last.euler.heading.to_degrees();
+    for r in &out.phase_ends {
+        println!(
+            "{:?} t={:.1} r={:.3} p={:.3} h={:.3} 1σ={:.3}° conv={}",
+            r.phase,
+            r.t,
+            r.euler.roll.to_degrees(),
+            r.euler.pitch.to_degrees(),
+            r.euler.heading.to_degrees(),
+            r.sigma[2].to_degrees(),
+            r.converged
+        );
+    }
+    for minutes in [3usize, 5, 10, 20] {
+        let n = minutes * 6000;
+        let o = run_default_alignment(data[..n].iter().copied(), site).unwrap();
+        println!(
+            "{minutes} min: heading {:.3}° 1σ {:.3}°",
+            o.last.euler.heading.to_degrees(),
+            o.last.sigma[2].to_degrees()
+        );
+    }
+    assert!((h - 90.6).abs() <= 0.3, "heading {h}°");
+    assert!(
+        out.last.sigma[2].to_degrees() < 0.3,
+        "1σ {}",
+        out.last.sigma[2].to_degrees()
+    );
+    // The naive analytic alignment from the mean of all data is several degrees off.
+    let naive = naive_average_attitude(data.iter()).unwrap();
+    let naive_err = wrap_pi(naive.heading - 90.6_f64.to_radians()).to_degrees();
+    println!("naive heading {:.3}°", naive.heading.to_degrees());
+    assert!(
+        naive_err.abs() > 1.0,
+        "naive averaging gives {}°",
+        naive.heading.to_degrees()
+    );
+}

@@ -1,0 +1,81 @@
+//! Line reading with 1-based numbers, comment skipping and a look-ahead buffer.
+
+use std::collections::VecDeque;
+use std::io::BufRead;
+
+use crate::error::ReplayError;
+
+pub(crate) struct Lines<R> {
+    reader: R,
+    file: String,
+    line_no: u64,
+    /// Bytes consumed from the reader so far.
+    pub(crate) bytes_read: u64,
+    bytes: Vec<u8>,
+    /// Current data line (after `next_data`).
+    pub(crate) text: String,
+    pushed_back: VecDeque<(u64, String)>,
+    comment: &'static [char],
+}
+
+impl<R: BufRead> Lines<R> {
+    pub(crate) fn new(reader: R, file: String, comment: &'static [char]) -> Self {
+        Self {
+            reader,
+            file,
+            line_no: 0,
+            bytes_read: 0,
+            bytes: Vec::with_capacity(256),
+            text: String::with_capacity(256),
+            pushed_back: VecDeque::new(),
+            comment,
+        }
+    }
+
+    pub(crate) fn file(&self) -> &str {
+        &self.file
+    }
+
+    /// Number of the last physical line read from the file.
+    pub(crate) fn last_line(&self) -> u64 {
+        self.line_no
+    }
+
+    /// Next line that is neither blank nor a comment, into `self.text`; its line number.
+    pub(crate) fn next_data(&mut self) -> Result<Option<u64>, ReplayError> {
+        if let Some((no, text)) = self.pushed_back.pop_front() {
+            self.text = text;
+            return Ok(Some(no));
+        }
+        loop {
+            self.bytes.clear();
+            let n = self
+                .reader
+                .read_until(b'\n', &mut self.bytes)
+                .map_err(|source| ReplayError::Io {
+                    file: self.file.clone(),
+                    line: Some(self.line_no + 1),
+                    source,
+                })?;
+            if n == 0 {
+                return Ok(None);
+            }
+            self.bytes_read += n as u64;
+            self.line_no += 1;
+            // Invalid UTF-8 becomes U+FFFD, which then fails number parsing: reported, not lost.
+            let s = String::from_utf8_lossy(&self.bytes);
+            let trimmed = s.trim();
+            if trimmed.is_empty() || trimmed.starts_with(self.comment) {
+                continue;
+            }
+            self.text.clear();
+            self.text.push_str(trimmed);
+            return Ok(Some(self.line_no));
+        }
+    }
+
+    /// Put a line back; it is returned again, in push order, before any new line.
+    pub(crate) fn push_back(&mut self, no: u64, text: String) {
+        self.pushed_back.push_back((no, text));
+    }
+}

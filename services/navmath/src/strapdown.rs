@@ -1,0 +1,739 @@
+//! Strapdown mechanization: attitude, velocity and position from IMU increments.
+//!
+//! Follows ALGORITHMS.md "Attitude update", "Navigation equations" and "Vertical channel":
+//!
+//! - attitude q_b^n(k) = q(−ζ_k) ∘ q_b^n(k−1) ∘ q(φ_k), φ_k = Δθ_k + (1/12) Δθ_{k−1} × Δθ_k
+//!   (two-sample coning; by default the three-sample extension of [`ConingOrder::ThreeSample`]),
+//!   ζ_k = ω_in^n Δt at mid-interval, normalised every step;
+//! - velocity v(k) = v(k−1) + Δv_sf^n + (g^n − (2ω_ie^n + ω_en^n) × v) Δt with
+//!   Δv_sf^n = (I − ½[ζ×]) C_b^n(k−1) (Δv + ½ Δθ × Δv + (1/12)(Δθ_{k−1} × Δv + Δv_{k−1} × Δθ))
+//!   (rotation and sculling compensation); Coriolis and gravity at the extrapolated mid-interval;
+//! - position as the direction-cosine matrix B = C_e^n (kept as a quaternion) integrated with the
+//!   frame rate of the *average* of the old and new velocity (trapezoid), height likewise.
+//!
+//! The navigation frame is either ENU ([`Mechanization::LocalLevel`], singular at the poles
+//! through tan φ) or the wander-azimuth frame ([`Mechanization::WanderAzimuth`], the notes'
+//! "all-world" algorithm: no frame rotation about Up relative to the earth). In the wander frame
+//! the transport rate is ρ = F (u × v) with the curvature matrix written without the wander
+//! angle: F = I/(R_N + h) + k [[b23², −b13 b23], [−b13 b23, b13²]],
+//! k = a e² / ((1 − e² sin²φ)^{3/2} (R_M + h)(R_N + h)), which is regular at the poles
+//! (k b13² = (1/(R_M+h) − 1/(R_N+h)) sin²ε etc.). Latitude, longitude and wander angle are read
+//! from B: λ = atan2(b32, b31), φ = atan2(b33, √(b13² + b23²)), ε = atan2(b13, b23); the true
+//! heading is the wander-frame heading minus ε.
+//!
+//! Vertical channel: a third-order loop on the difference to an external (barometric) height,
+//! with gains placing a triple pole at −1/τ: k1 = 3/τ, k2 = 3/τ² + 2ν², k3 = 1/τ³ (ν² = g/R
+//! cancels the channel's instability). Without fresh aiding the height is *held* at the last
+//! aided (or initial) value with zero vertical velocity and [`HeightMode::Held`] is reported.
+
+use crate::earth::{EARTH_RATE, Ellipsoid, GravityModel, c_ne};
+use crate::rotation::{Euler, rotation_vector_to_quat, skew, wrap_pi};
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+
+/// Which navigation frame the mechanization integrates in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum Mechanization {
+    /// Local-level ENU (transport rate with the v_E tan φ/(R_N + h) vertical term); not usable
+    /// within ~0.06 mm·(1/cos φ) of the poles: [`StepError::PoleInLocalLevel`].
+    LocalLevel,
+    /// Wander azimuth ("all-world"): valid everywhere including the poles (the default).
+    #[default]
+    WanderAzimuth,
+}
+
+/// Order of the coning and sculling corrections.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum ConingOrder {
+    /// No coning/sculling terms (φ = Δθ); kept to show what the corrections buy.
+    FirstOrder,
+    /// Two-sample (previous and current increment) coning and sculling, ALGORITHMS.md:
+    /// φ = Δθ_k + (1/12) Δθ_{k−1} × Δθ_k. Its residual drift under pure coning of half-angle
+    /// product θ₁θ₂ at frequency ω is θ₁θ₂ x⁵/(60 Δt) with x = ωΔt.
+    TwoSample,
+    /// Three-sample (two previous increments) coning and sculling (the default):
+    /// φ = Δθ_k + ((7/60) Δθ_{k−1} − (1/60) Δθ_{k−2}) × Δθ_k, the coefficients that also null
+    /// the x⁵ term of the pure-coning error (residual O(x⁷)); for slowly varying rates it
+    /// reduces to the two-sample form (7/60 − 2/60 = 1/12). Sculling uses the same weights.
+    #[default]
+    ThreeSample,
+}
+
+/// How the height is currently obtained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum HeightMode {
+    /// Damped by external height aiding (the loop is running).
+    Aided,
+    /// No fresh aiding: height held at the last aided or initial value, vertical velocity 0.
+    Held,
+}
+
+/// Configuration of [`Strapdown`] (not part of [`NavState`]: a resumed stage reads it again
+/// from its config file).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StrapdownConfig {
+    /// Reference ellipsoid.
+    pub ellipsoid: Ellipsoid,
+    /// Normal-gravity model.
+    pub gravity: GravityModel,
+    /// Navigation frame.
+    pub mechanization: Mechanization,
+    /// Coning/sculling order.
+    pub coning: ConingOrder,
+    /// Time constant τ [s] of the third-order baro loop (triple pole at −1/τ).
+    pub baro_time_constant_s: f64,
+    /// Aiding older than this [s] no longer counts: the height is held.
+    pub aiding_timeout_s: f64,
+}
+
+impl Default for StrapdownConfig {
+    fn default() -> Self {
+        Self {
+            ellipsoid: Ellipsoid::WGS84,
+            gravity: GravityModel::Somigliana,
+            mechanization: Mechanization::WanderAzimuth,
+            coning: ConingOrder::TwoSample,
+            baro_time_constant_s: 20.0,
+            aiding_timeout_s: 1.0,
+        }
+    }
+}
+
+/// Initial navigation solution.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InitialState {
+    /// Time [s].
+    pub t: f64,
+    /// Geodetic latitude [rad].
+    pub lat: f64,
+    /// Longitude [rad].
+    pub lon: f64,
+    /// Height above the ellipsoid [m].
+    pub h: f64,
+    /// Velocity relative to the earth, ENU [m/s].
+    pub v_enu: Vector3<f64>,
+    /// Attitude q_b^n (ENU).
+    pub q_bn: UnitQuaternion<f64>,
+    /// Initial wander angle ε [rad] (0: the wander frame starts as ENU; ignored for
+    /// [`Mechanization::LocalLevel`]).
+    pub wander_angle: f64,
+}
+
+/// The complete internal state of a [`Strapdown`], as plain `f64` data (`#[repr(C)]`), so a
+/// stage can copy it into a fixed-size sample and a restarted stage resumes bit-exactly with
+/// [`Strapdown::from_state`]. Quaternions are `[w, x, y, z]`. The navigation frame `n` here is
+/// ENU or the wander frame, per [`StrapdownConfig::mechanization`].
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[repr(C)]
+pub struct NavState {
+    /// Time of the solution [s].
+    pub t: f64,
+    /// q_e^n: earth to navigation frame (the position and wander angle).
+    pub q_en: [f64; 4],
+    /// q_b^n: body to navigation frame (the attitude).
+    pub q_bn: [f64; 4],
+    /// Velocity relative to the earth in the navigation frame [m/s].
+    pub v_n: [f64; 3],
+    /// Height above the ellipsoid [m].
+    pub h: f64,
+    /// Previous Δθ [rad] (for the two-sample corrections).
+    pub prev_dtheta: [f64; 3],
+    /// Previous Δv [m/s].
+    pub prev_dv: [f64; 3],
+    /// Previous step's change of v_n [m/s] (extrapolates the mid-interval velocity).
+    pub prev_dv_n: [f64; 3],
+    /// Δθ two samples back [rad] (three-sample corrections).
+    pub prev2_dtheta: [f64; 3],
+    /// Δv two samples back [m/s].
+    pub prev2_dv: [f64; 3],
+    /// Number of previous samples held (0, 1 or 2).
+    pub n_prev: f64,
+    /// Vertical-loop acceleration correction [m/s²] (third-order state).
+    pub vert_accel_corr: f64,
+    /// Last aiding height [m].
+    pub h_aid: f64,
+    /// Time of the last aiding height [s] (−∞ when none has come).
+    pub t_aid: f64,
+    /// Height held while unaided [m].
+    pub h_hold: f64,
+    /// 1.0 while the height is held ([`HeightMode::Held`]), 0.0 while aided.
+    pub height_held: f64,
+}
+
+/// Why [`Strapdown::new`] refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum InitError {
+    /// An initial value is NaN or infinite.
+    #[error("initial state field `{field}` is not finite; give a finite value")]
+    NonFinite {
+        /// The offending field.
+        field: &'static str,
+    },
+    /// A configuration value is out of range.
+    #[error("config field `{field}` = {value} is invalid: it must be finite and > 0")]
+    BadConfig {
+        /// The offending field.
+        field: &'static str,
+        /// Its value.
+        value: f64,
+    },
+    /// Local-level mechanization cannot start at a pole.
+    #[error(
+        "local-level (ENU) mechanization cannot start at latitude {lat_deg}°; use WanderAzimuth"
+    )]
+    PoleInLocalLevel {
+        /// The latitude [deg].
+        lat_deg: f64,
+    },
+}
+
+/// Why [`Strapdown::step`] refused a sample (the state is left unchanged).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StepError {
+    /// An increment is NaN or infinite.
+    #[error(
+        "non-finite IMU increment at t = {t} s (dtheta = {dtheta:?} rad, dv = {dv:?} m/s); sample skipped, check the IMU stage"
+    )]
+    NonFiniteIncrement {
+        /// Solution time [s].
+        t: f64,
+        /// The Δθ given.
+        dtheta: [f64; 3],
+        /// The Δv given.
+        dv: [f64; 3],
+    },
+    /// The sample interval is not finite and positive.
+    #[error("sample interval dt = {dt} s at t = {t} s is invalid: it must be finite and > 0")]
+    InvalidInterval {
+        /// Solution time [s].
+        t: f64,
+        /// The interval given.
+        dt: f64,
+    },
+    /// The local-level frame reached a pole (tan φ singularity).
+    #[error(
+        "local-level (ENU) mechanization reached latitude {lat_deg}° at t = {t} s; use WanderAzimuth"
+    )]
+    PoleInLocalLevel {
+        /// Solution time [s].
+        t: f64,
+        /// Latitude [deg].
+        lat_deg: f64,
+    },
+}
+
+/// Why [`Strapdown::aid_height`] refused an aiding value.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum AidingError {
+    /// The height is NaN or infinite.
+    #[error("aiding height {h} m at t = {t} s is not finite; ignored")]
+    NonFiniteHeight {
+        /// Solution time [s].
+        t: f64,
+        /// The height given.
+        h: f64,
+    },
+}
+
+/// The strapdown mechanization: a plain struct stepped with IMU increments.
+#[derive(Debug, Clone)]
+pub struct Strapdown {
+    config: StrapdownConfig,
+    state: NavState,
+}
+
+/// Below this cos φ the local-level frame is refused (tan φ > 1e9).
+const LOCAL_LEVEL_MIN_COS_LAT: f64 = 1e-9;
+
+fn quat_to_array(q: &UnitQuaternion<f64>) -> [f64; 4] {
+    [q.w, q.i, q.j, q.k]
+}
+
+fn quat_from_array(a: &[f64; 4]) -> UnitQuaternion<f64> {
+    UnitQuaternion::new_unchecked(Quaternion::new(a[0], a[1], a[2], a[3]))
+}
+
+fn rz(a: f64) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a)
+}
+
+impl Strapdown {
+    /// Starts the mechanization from an initial solution.
+    pub fn new(config: StrapdownConfig, init: &InitialState) -> Result<Self, InitError> {
+        for (field, v) in [
+            ("t", init.t),
+            ("lat", init.lat),
+            ("lon", init.lon),
+            ("h", init.h),
+            ("v_enu", init.v_enu.norm()),
+            ("q_bn", init.q_bn.w),
+            ("wander_angle", init.wander_angle),
+        ] {
+            if !v.is_finite() {
+                return Err(InitError::NonFinite { field });
+            }
+        }
+        for (field, value) in [
+            ("baro_time_constant_s", config.baro_time_constant_s),
+            ("aiding_timeout_s", config.aiding_timeout_s),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(InitError::BadConfig { field, value });
+            }
+        }
+        let eps = match config.mechanization {
+            Mechanization::LocalLevel => {
+                if init.lat.cos() < LOCAL_LEVEL_MIN_COS_LAT {
+                    return Err(InitError::PoleInLocalLevel {
+                        lat_deg: init.lat.to_degrees(),
+                    });
+                }
+                0.0
+            }
+            Mechanization::WanderAzimuth => init.wander_angle,
+        };
+        // C_e^w = Rz(ε)ᵀ C_e^n: the wander axes are ENU turned counterclockwise by ε.
+        let c_en = c_ne(init.lat, init.lon).transpose();
+        let q_en_enu = UnitQuaternion::from_matrix(&c_en);
+        let r = rz(-eps);
+        let q_en = r * q_en_enu;
+        let q_bn = r * init.q_bn;
+        let v_n = r * init.v_enu;
+        let state = NavState {
+            t: init.t,
+            q_en: quat_to_array(&q_en),
+            q_bn: quat_to_array(&q_bn),
+            v_n: v_n.into(),
+            h: init.h,
+            prev_dtheta: [0.0; 3],
+            prev_dv: [0.0; 3],
+            prev_dv_n: [0.0; 3],
+            prev2_dtheta: [0.0; 3],
+            prev2_dv: [0.0; 3],
+            n_prev: 0.0,
+            vert_accel_corr: 0.0,
+            h_aid: init.h,
+            t_aid: f64::NEG_INFINITY,
+            h_hold: init.h,
+            height_held: 1.0,
+        };
+        Ok(Self { config, state })
+    }
+
+    /// Resumes from a saved state (bit-exact continuation with the same config).
+    pub fn from_state(config: StrapdownConfig, state: NavState) -> Self {
+        Self { config, state }
+    }
+
+    /// The complete internal state.
+    pub fn state(&self) -> &NavState {
+        &self.state
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &StrapdownConfig {
+        &self.config
+    }
+
+    /// Feeds an external (barometric) height [m] valid at the current solution time; it damps
+    /// the vertical channel for the next steps until it is older than the aiding timeout.
+    pub fn aid_height(&mut self, h: f64) -> Result<(), AidingError> {
+        if !h.is_finite() {
+            return Err(AidingError::NonFiniteHeight { t: self.state.t, h });
+        }
+        self.state.h_aid = h;
+        self.state.t_aid = self.state.t;
+        Ok(())
+    }
+
+    /// Transport rate ρ^n of the navigation frame for velocity `v` at height `h`
+    /// (see the module docs for the wander-frame curvature matrix).
+    fn frame_rate(&self, b: &Matrix3<f64>, h: f64, v: &Vector3<f64>) -> Vector3<f64> {
+        let ell = &self.config.ellipsoid;
+        let (b13, b23, s) = (b[(0, 2)], b[(1, 2)], b[(2, 2)]);
+        let e2 = ell.e2();
+        let w2 = 1.0 - e2 * s * s;
+        let w = w2.sqrt();
+        let r_n = ell.a / w + h;
+        let r_m = ell.a * (1.0 - e2) / (w2 * w) + h;
+        let k = ell.a * e2 / (w2 * w * r_m * r_n);
+        // u × v with u = Up.
+        let (cx, cy) = (-v.y, v.x);
+        let rx = cx / r_n + k * (b23 * b23 * cx - b13 * b23 * cy);
+        let ry = cy / r_n + k * (-b13 * b23 * cx + b13 * b13 * cy);
+        let rzv = match self.config.mechanization {
+            Mechanization::WanderAzimuth => 0.0,
+            // ENU: ρ_U = v_E tan φ/(R_N + h) = ρ_N tan φ.
+            Mechanization::LocalLevel => ry * s / b13.hypot(b23),
+        };
+        Vector3::new(rx, ry, rzv)
+    }
+
+    fn gravity(&self, sin_lat: f64, h: f64) -> f64 {
+        self.config
+            .ellipsoid
+            .gravity(self.config.gravity, sin_lat.clamp(-1.0, 1.0).asin(), h)
+    }
+
+    /// One mechanization step with the increments Δθ [rad] and Δv [m/s] over `dt` [s]
+    /// (equal intervals assumed by the two-sample corrections). On error the state is unchanged.
+    pub fn step(
+        &mut self,
+        dtheta: Vector3<f64>,
+        dv: Vector3<f64>,
+        dt: f64,
+    ) -> Result<(), StepError> {
+        let st = self.state;
+        if !(dtheta.iter().chain(dv.iter()).all(|x| x.is_finite())) {
+            return Err(StepError::NonFiniteIncrement {
+                t: st.t,
+                dtheta: dtheta.into(),
+                dv: dv.into(),
+            });
+        }
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(StepError::InvalidInterval { t: st.t, dt });
+        }
+        let q_en = quat_from_array(&st.q_en);
+        let b = q_en.to_rotation_matrix().into_inner();
+        if self.config.mechanization == Mechanization::LocalLevel
+            && b[(0, 2)].hypot(b[(1, 2)]) < LOCAL_LEVEL_MIN_COS_LAT
+        {
+            return Err(StepError::PoleInLocalLevel {
+                t: st.t,
+                lat_deg: b[(2, 2)].clamp(-1.0, 1.0).asin().to_degrees(),
+            });
+        }
+        let v = Vector3::from(st.v_n);
+        let (prev_dtheta, prev_dv) = if st.n_prev >= 1.0 {
+            (Vector3::from(st.prev_dtheta), Vector3::from(st.prev_dv))
+        } else {
+            // No history: treat the previous sample as equal to this one (zero correction).
+            (dtheta, dv)
+        };
+        let mut coning = self.config.coning;
+        if coning == ConingOrder::ThreeSample && st.n_prev < 2.0 {
+            // Not enough history yet for the three-sample form.
+            coning = ConingOrder::TwoSample;
+        }
+        let held = self.height_held_next(st.t + dt);
+
+        // Mid-interval extrapolation for the frame rates, Coriolis and gravity.
+        let v_mid = v + 0.5 * Vector3::from(st.prev_dv_n);
+        let h_mid = if held {
+            st.h
+        } else {
+            st.h + 0.5 * v_mid.z * dt
+        };
+        let w_ie = EARTH_RATE * Vector3::new(b[(0, 2)], b[(1, 2)], b[(2, 2)]);
+        let rho_mid = self.frame_rate(&b, h_mid, &v_mid);
+        let zeta = (w_ie + rho_mid) * dt;
+
+        // Attitude (ALGORITHMS.md "Attitude update").
+        let q_bn = quat_from_array(&st.q_bn);
+        let (phi, dv_sf_b) = match coning {
+            ConingOrder::ThreeSample => {
+                let (p2t, p2v) = (Vector3::from(st.prev2_dtheta), Vector3::from(st.prev2_dv));
+                let (c1, c2) = (7.0 / 60.0, -1.0 / 60.0);
+                let hist = c1 * prev_dtheta + c2 * p2t;
+                let hist_v = c1 * prev_dv + c2 * p2v;
+                (
+                    dtheta + hist.cross(&dtheta),
+                    dv + 0.5 * dtheta.cross(&dv) + hist.cross(&dv) + hist_v.cross(&dtheta),
+                )
+            }
+            ConingOrder::TwoSample => (
+                dtheta + prev_dtheta.cross(&dtheta) / 12.0,
+                dv + 0.5 * dtheta.cross(&dv)
+                    + (prev_dtheta.cross(&dv) + prev_dv.cross(&dtheta)) / 12.0,
+            ),
+            ConingOrder::FirstOrder => (dtheta, dv + 0.5 * dtheta.cross(&dv)),
+        };
+        let q_bn_new = UnitQuaternion::new_normalize(
+            (rotation_vector_to_quat(&-zeta) * q_bn * rotation_vector_to_quat(&phi)).into_inner(),
+        );
+
+        // Velocity.
+        let dv_sf_n = (Matrix3::identity() - 0.5 * skew(&zeta)) * (q_bn * dv_sf_b);
+        let g = self.gravity(b[(2, 2)], h_mid);
+        let coriolis = (2.0 * w_ie + rho_mid).cross(&v_mid);
+        let mut dv_n = dv_sf_n + (Vector3::new(0.0, 0.0, -g) - coriolis) * dt;
+        let mut s = st;
+        let dh_err = st.h - st.h_aid;
+        let (k1, k2, k3) = self.loop_gains(g, b[(2, 2)]);
+        if held {
+            // Height hold: the unstable channel is not integrated at all.
+            dv_n.z = -v.z;
+        } else {
+            dv_n.z -= (k2 * dh_err + st.vert_accel_corr) * dt;
+            s.vert_accel_corr += k3 * dh_err * dt;
+        }
+        let v_new = v + dv_n;
+
+        // Position by the trapezoid of the velocity.
+        let v_avg = 0.5 * (v + v_new);
+        let rho_avg = self.frame_rate(&b, h_mid, &v_avg);
+        let q_en_new = UnitQuaternion::new_normalize(
+            (rotation_vector_to_quat(&(-rho_avg * dt)) * q_en).into_inner(),
+        );
+        if held {
+            if st.height_held == 0.0 {
+                // Aiding just lapsed: hold the last aided height.
+                s.h_hold = st.h_aid;
+            }
+            s.h = s.h_hold;
+            s.height_held = 1.0;
+        } else {
+            s.h = st.h + (v_avg.z - k1 * dh_err) * dt;
+            s.height_held = 0.0;
+        }
+
+        s.t = st.t + dt;
+        s.q_en = quat_to_array(&q_en_new);
+        s.q_bn = quat_to_array(&q_bn_new);
+        s.v_n = v_new.into();
+        s.prev2_dtheta = st.prev_dtheta;
+        s.prev2_dv = st.prev_dv;
+        s.prev_dtheta = dtheta.into();
+        s.prev_dv = dv.into();
+        s.prev_dv_n = dv_n.into();
+        s.n_prev = (st.n_prev + 1.0).min(2.0);
+        self.state = s;
+        Ok(())
+    }
+
+    /// Whether the height will be held for the step ending at `t_next`.
+    fn height_held_next(&self, t_next: f64) -> bool {
+        let age = t_next - self.state.t_aid;
+        // t_aid is −∞ before any aiding, so age is +∞ (never NaN: t is always finite).
+        age > self.config.aiding_timeout_s + 1e-9
+    }
+
+    /// Third-order loop gains for the triple pole at −1/τ (module docs).
+    fn loop_gains(&self, g: f64, sin_lat: f64) -> (f64, f64, f64) {
+        let s0 = 1.0 / self.config.baro_time_constant_s;
+        let (r_m, r_n) = self.config.ellipsoid.radii(sin_lat.clamp(-1.0, 1.0).asin());
+        let nu2 = g / (r_m * r_n).sqrt();
+        (3.0 * s0, 3.0 * s0 * s0 + 2.0 * nu2, s0 * s0 * s0)
+    }
+
+    fn b(&self) -> Matrix3<f64> {
+        quat_from_array(&self.state.q_en)
+            .to_rotation_matrix()
+            .into_inner()
+    }
+
+    /// Solution time [s].
+    pub fn time(&self) -> f64 {
+        self.state.t
+    }
+
+    /// Geodetic latitude [rad].
+    pub fn lat(&self) -> f64 {
+        let b = self.b();
+        b[(2, 2)].atan2(b[(0, 2)].hypot(b[(1, 2)]))
+    }
+
+    /// Longitude [rad] in (−π, π] (arbitrary exactly at a pole).
+    pub fn lon(&self) -> f64 {
+        let b = self.b();
+        b[(2, 1)].atan2(b[(2, 0)])
+    }
+
+    /// Height above the ellipsoid [m].
+    pub fn h(&self) -> f64 {
+        self.state.h
+    }
+
+    /// Wander angle ε [rad] (≈ 0 for local level; undefined exactly at a pole).
+    pub fn wander_angle(&self) -> f64 {
+        let b = self.b();
+        b[(0, 2)].atan2(b[(1, 2)])
+    }
+
+    /// C_e^n: earth to navigation (ENU or wander) frame.
+    pub fn c_en(&self) -> Matrix3<f64> {
+        self.b()
+    }
+
+    /// ECEF position [m].
+    pub fn position_ecef(&self) -> Vector3<f64> {
+        let b = self.b();
+        let up = Vector3::new(b[(2, 0)], b[(2, 1)], b[(2, 2)]);
+        let ell = &self.config.ellipsoid;
+        let s = up.z;
+        let (_, r_n) = ell.radii(s.clamp(-1.0, 1.0).asin());
+        // geodetic_to_ecef written with the up vector, so no longitude is needed at the poles.
+        Vector3::new(
+            (r_n + self.state.h) * up.x,
+            (r_n + self.state.h) * up.y,
+            (r_n * (1.0 - ell.e2()) + self.state.h) * up.z,
+        )
+    }
+
+    /// Velocity in the navigation frame (ENU or wander) [m/s].
+    pub fn v_n(&self) -> Vector3<f64> {
+        Vector3::from(self.state.v_n)
+    }
+
+    /// Velocity relative to the earth in ENU [m/s].
+    pub fn v_enu(&self) -> Vector3<f64> {
+        rz(self.wander_angle()) * self.v_n()
+    }
+
+    /// Attitude relative to the navigation frame (ENU or wander).
+    pub fn q_bn_nav(&self) -> UnitQuaternion<f64> {
+        quat_from_array(&self.state.q_bn)
+    }
+
+    /// Attitude q_b^n relative to ENU (C_b^ENU = Rz(ε) C_b^w).
+    pub fn q_bn(&self) -> UnitQuaternion<f64> {
+        rz(self.wander_angle()) * self.q_bn_nav()
+    }
+
+    /// Roll, pitch and true heading.
+    pub fn euler(&self) -> Euler {
+        Euler::from_quat(&self.q_bn())
+    }
+
+    /// Roll [rad].
+    pub fn roll(&self) -> f64 {
+        self.euler().roll
+    }
+
+    /// Pitch [rad].
+    pub fn pitch(&self) -> f64 {
+        self.euler().pitch
+    }
+
+    /// True heading [rad], [0, 2π).
+    pub fn heading(&self) -> f64 {
+        self.euler().heading
+    }
+
+    /// Heading relative to the wander frame's y axis [rad], (−π, π]; continuous at the poles.
+    pub fn wander_heading(&self) -> f64 {
+        wrap_pi(Euler::from_quat(&self.q_bn_nav()).heading)
+    }
+
+    /// How the height is currently obtained.
+    pub fn height_mode(&self) -> HeightMode {
+        if self.state.height_held != 0.0 {
+            HeightMode::Held
+        } else {
+            HeightMode::Aided
+        }
+    }
+
+    /// A snapshot of the solution.
+    pub fn solution(&self) -> Solution {
+        Solution {
+            t: self.state.t,
+            lat: self.lat(),
+            lon: self.lon(),
+            h: self.state.h,
+            v_enu: self.v_enu(),
+            q_bn: self.q_bn(),
+            euler: self.euler(),
+            wander_angle: self.wander_angle(),
+            height_mode: self.height_mode(),
+        }
+    }
+}
+
+/// The navigation solution at one time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Solution {
+    /// Time [s].
+    pub t: f64,
+    /// Latitude [rad].
+    pub lat: f64,
+    /// Longitude [rad].
+    pub lon: f64,
+    /// Height [m].
+    pub h: f64,
+    /// ENU velocity [m/s].
+    pub v_enu: Vector3<f64>,
+    /// Attitude q_b^n (ENU).
+    pub q_bn: UnitQuaternion<f64>,
+    /// Roll, pitch, true heading.
+    pub euler: Euler,
+    /// Wander angle [rad].
+    pub wander_angle: f64,
+    /// Whether the height is aided or held (flagged when unaided).
+    pub height_mode: HeightMode,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn init(lat: f64) -> InitialState {
+        InitialState {
+            t: 0.0,
+            lat,
+            lon: 0.4,
+            h: 100.0,
+            v_enu: Vector3::new(3.0, -4.0, 0.5),
+            q_bn: Euler::from_degrees(1.0, 2.0, 237.0).to_quat(),
+            wander_angle: 0.7,
+        }
+    }
+
+    #[test]
+    fn initial_solution_reads_back() {
+        for mech in [Mechanization::LocalLevel, Mechanization::WanderAzimuth] {
+            let cfg = StrapdownConfig {
+                mechanization: mech,
+                ..Default::default()
+            };
+            let s = Strapdown::new(cfg, &init(-0.6)).unwrap();
+            assert!((s.lat() + 0.6).abs() < 1e-15);
+            assert!((s.lon() - 0.4).abs() < 1e-15);
+            assert!((s.v_enu() - Vector3::new(3.0, -4.0, 0.5)).norm() < 1e-14);
+            assert!((s.heading().to_degrees() - 237.0).abs() < 1e-10);
+            let eps = if mech == Mechanization::LocalLevel {
+                0.0
+            } else {
+                0.7
+            };
+            assert!((s.wander_angle() - eps).abs() < 1e-14);
+            assert_eq!(s.height_mode(), HeightMode::Held);
+        }
+    }
+
+    #[test]
+    fn bad_input_is_an_error_and_leaves_state() {
+        let mut s = Strapdown::new(StrapdownConfig::default(), &init(0.3)).unwrap();
+        let before = *s.state();
+        let e = s.step(Vector3::new(f64::NAN, 0.0, 0.0), Vector3::zeros(), 0.005);
+        assert!(matches!(e, Err(StepError::NonFiniteIncrement { .. })));
+        let e = s.step(Vector3::zeros(), Vector3::zeros(), 0.0);
+        assert!(matches!(e, Err(StepError::InvalidInterval { .. })));
+        assert!(s.aid_height(f64::INFINITY).is_err());
+        assert_eq!(*s.state(), before);
+        let mut i = init(0.3);
+        i.lat = f64::NAN;
+        assert!(Strapdown::new(StrapdownConfig::default(), &i).is_err());
+        let cfg = StrapdownConfig {
+            mechanization: Mechanization::LocalLevel,
+            ..Default::default()
+        };
+        assert!(Strapdown::new(cfg, &init(std::f64::consts::FRAC_PI_2)).is_err());
+    }
+
+    #[test]
+    fn wander_transport_rate_equals_enu_formula() {
+        // The curvature-matrix form must equal ALGORITHMS.md's ENU ρ rotated into the wander
+        // frame, for any wander angle.
+        let cfg = StrapdownConfig::default();
+        let mut i = init(0.9);
+        for eps in [0.0, 0.7, -2.5] {
+            i.wander_angle = eps;
+            let s = Strapdown::new(cfg, &i).unwrap();
+            let rho_w = s.frame_rate(&s.b(), i.h, &s.v_n());
+            let rho_enu = cfg.ellipsoid.transport_rate(i.lat, i.h, &i.v_enu);
+            let expect = rz(-eps) * Vector3::new(rho_enu.x, rho_enu.y, 0.0);
+            assert!((rho_w - expect).norm() < 1e-20, "{eps}");
+        }
+    }
+}

@@ -1,0 +1,43 @@
+//! Command-line options every stage process takes, so each `main` is a few lines.
+
+use std::time::Duration;
+
+use clap::Args;
+use ins_messages::StageId;
+
+use crate::domain::Domain;
+use crate::logging::{LogFormat, init_logging};
+use crate::stage::StageOptions;
+
+/// Options common to all stages (flatten into the stage's own clap struct).
+#[derive(Debug, Clone, Args)]
+pub struct StageArgs {
+    /// Deployment domain: processes see only services of their own domain.
+    #[arg(long, env = crate::domain::DOMAIN_ENV, default_value = "default")]
+    pub domain: Domain,
+    /// Instance name of this stage (unique in the domain; defaults to the stage's name).
+    #[arg(long)]
+    pub instance: Option<String>,
+    /// Log format on stderr.
+    #[arg(long, value_enum, default_value_t = LogFormat::Human)]
+    pub log_format: LogFormat,
+    /// Heartbeat period in milliseconds.
+    #[arg(long, default_value_t = 200)]
+    pub heartbeat_ms: u64,
+    /// Longest wait, in milliseconds, of a lossless publisher for a full subscriber before it
+    /// drops the delivery to that subscriber (and counts it).
+    #[arg(long, default_value_t = 2000)]
+    pub lossless_give_up_ms: u64,
+}
+
+impl StageArgs {
+    /// Sets up logging and returns the stage options.
+    pub fn init(&self, stage: StageId) -> StageOptions {
+        init_logging(self.log_format, "info");
+        let instance = self.instance.clone().unwrap_or_else(|| stage.name().to_string());
+        let mut options = StageOptions::new(stage, &instance, self.domain.clone());
+        options.heartbeat_period = Duration::from_millis(self.heartbeat_ms.max(1));
+        options.lossless_give_up = Duration::from_millis(self.lossless_give_up_ms);
+        options
+    }
+}
