@@ -82,8 +82,12 @@ impl StageId {
     }
 }
 
-/// Header flag: the producer will send nothing more on this service (end of a replay).
+/// Header flag: the producer will send nothing more on this service (end of a replay). The
+/// sample carries no data; its `imu_seq` is one past the last data sample.
 pub const HEADER_END_OF_STREAM: u32 = 1;
+/// Header flag (with [`HEADER_END_OF_STREAM`]): the stream ended because its producer hit an
+/// error (bad input); what was published before stays valid.
+pub const HEADER_STREAM_ERROR: u32 = 2;
 
 wire_type! {
     /// The header every sample carries.
@@ -220,6 +224,11 @@ pub const ALIGN_MOTION_DETECTED: u32 = 2;
 pub const ALIGN_DEGRADED: u32 = 4;
 /// Alignment flag: the phase was refused (e.g. gyrocompassing beyond ~80° latitude).
 pub const ALIGN_REFUSED: u32 = 8;
+/// Alignment flag: a checkpoint. The alignment stage processes nothing more until the
+/// supervisor answers with a [`ModeCommand`] whose `header.imu_seq` is this report's
+/// `imu_seq + 1` (the same phase to continue, another to switch). Checkpoints fall on fixed
+/// sample times, so the sequence does not depend on how fast the data is replayed.
+pub const ALIGN_CHECKPOINT: u32 = 16;
 
 wire_type! {
     /// State of the alignment after one input sample.
@@ -315,7 +324,29 @@ wire_type! {
 pub const CMD_HAS_INITIAL_STATE: u32 = 1;
 
 wire_type! {
-    /// A mode command from the supervisor.
+    /// Truth of a simulated sample (position, velocity, attitude at the end of the interval),
+    /// from the simulator, so that any stage can be scored.
+    pub struct TruthSample as "ins::TruthSample/v1" {
+        /// Header of the IMU sample it belongs to.
+        pub header: Header,
+        /// Geodetic latitude [rad].
+        pub lat: f64,
+        /// Longitude [rad].
+        pub lon: f64,
+        /// Height above the ellipsoid [m].
+        pub height: f64,
+        /// Velocity East, North, Up [m/s].
+        pub vel_enu: [f64; 3],
+        /// Attitude q_b^n, ENU (w, x, y, z).
+        pub q_bn: [f64; 4],
+        /// Roll, pitch, true heading [rad].
+        pub euler: [f64; 3],
+    }
+}
+
+wire_type! {
+    /// A mode command from the supervisor. `header.imu_seq` is the first IMU sample the
+    /// command applies to.
     pub struct ModeCommand as "ins::ModeCommand/v1" {
         /// Header; `imu_seq` is the first IMU sample the command applies to.
         pub header: Header,
@@ -534,7 +565,8 @@ stamped!(
     ModeCommand,
     HeightAiding,
     Heartbeat,
-    HealthStatus
+    HealthStatus,
+    TruthSample
 );
 
 #[cfg(test)]
@@ -553,6 +585,7 @@ mod tests {
             NavSolution::FINGERPRINT,
             ModeCommand::FINGERPRINT,
             HeightAiding::FINGERPRINT,
+            TruthSample::FINGERPRINT,
             Heartbeat::FINGERPRINT,
             HealthStatus::FINGERPRINT,
         ];

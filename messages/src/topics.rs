@@ -16,7 +16,7 @@ use crate::Stamped;
 use crate::layout::Layout;
 use crate::{
     AlignmentState, AttitudeSample, CorrectedImu, Heartbeat, HealthStatus, HeightAiding,
-    ModeCommand, NavSolution, RawImu,
+    ModeCommand, NavSolution, RawImu, TruthSample,
 };
 
 /// How a publisher treats a subscriber whose buffer is full.
@@ -110,6 +110,8 @@ topics! {
     NavigationTopic: NavSolution = data_spec("navigation/solution", 1);
     /// Height aiding.
     HeightAidingTopic: HeightAiding = data_spec("aiding/height", 0);
+    /// Truth of simulated samples.
+    TruthTopic: TruthSample = data_spec("truth/state", 0);
     /// Mode commands; the history of one gives a (re)started stage the mode in force.
     ModeCommandTopic: ModeCommand = TopicSpec {
         subscriber_buffer: 16,

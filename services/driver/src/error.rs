@@ -132,9 +132,9 @@ pub enum ReplayError {
         file: String,
         /// 1-based line number.
         line: u64,
-        /// Time on this line [s].
+        /// Time on this line \[s\].
         t: f64,
-        /// Time of the previous sample [s].
+        /// Time of the previous sample \[s\].
         previous: f64,
     },
     /// Missing data before a sample.
@@ -146,9 +146,9 @@ pub enum ReplayError {
         file: String,
         /// 1-based line number.
         line: u64,
-        /// Interval since the previous sample [s].
+        /// Interval since the previous sample \[s\].
         interval: f64,
-        /// Nominal interval [s].
+        /// Nominal interval \[s\].
         nominal: f64,
         /// Gap threshold in nominal intervals.
         factor: f64,

@@ -26,11 +26,11 @@ pub struct ImuRecord {
     /// Consecutive number of the published record in this source, from 0. Skipped input
     /// does not consume a number; it is signalled by [`status::GAP_BEFORE`] instead.
     pub seq: u64,
-    /// Sensor time at the end of the sample interval [ns].
+    /// Sensor time at the end of the sample interval \[ns\].
     pub t_ns: i64,
-    /// Length of the interval the increments cover [s].
+    /// Length of the interval the increments cover \[s\].
     pub dt: f64,
-    /// Angular increment Δθ = ∫ω_ib^b dt [rad], body RFU.
+    /// Angular increment Δθ = ∫ω_ib^b dt \[rad\], body RFU.
     pub dtheta: [f64; 3],
     /// Velocity increment Δv = ∫f^b dt [m/s], body RFU.
     pub dv: [f64; 3],

@@ -58,7 +58,7 @@ pub struct TriadErrors {
     pub white_noise: f64,
     /// Gauss–Markov bias instability: steady-state σ [rad/s or m/s²]; 0 = none.
     pub bias_instability: f64,
-    /// Gauss–Markov correlation time τ [s].
+    /// Gauss–Markov correlation time τ \[s\].
     pub correlation_time: f64,
     /// Increment quantum [rad or m/s]; 0 = no quantization.
     pub quantum: f64,
@@ -126,31 +126,31 @@ pub struct GradeSpec {
     pub arw_deg_per_sqrt_h: f64,
     /// Gyro Gauss–Markov bias instability σ [°/h].
     pub gyro_bias_instability_deg_per_h: f64,
-    /// Gyro bias correlation time [s].
+    /// Gyro bias correlation time \[s\].
     pub gyro_correlation_time_s: f64,
-    /// Gyro scale factor error magnitude [ppm].
+    /// Gyro scale factor error magnitude \[ppm\].
     pub gyro_scale_ppm: f64,
-    /// Gyro misalignment magnitude [µrad].
+    /// Gyro misalignment magnitude \[µrad\].
     pub gyro_misalignment_urad: f64,
-    /// Gyro increment quantum [rad].
+    /// Gyro increment quantum \[rad\].
     pub gyro_quantum_rad: f64,
     /// Gyro range [°/s].
     pub gyro_range_deg_per_s: f64,
-    /// Accelerometer bias magnitude [µg].
+    /// Accelerometer bias magnitude \[µg\].
     pub accel_bias_ug: f64,
     /// Velocity random walk [µg/√Hz].
     pub vrw_ug_per_sqrt_hz: f64,
-    /// Accelerometer Gauss–Markov bias instability σ [µg].
+    /// Accelerometer Gauss–Markov bias instability σ \[µg\].
     pub accel_bias_instability_ug: f64,
-    /// Accelerometer bias correlation time [s].
+    /// Accelerometer bias correlation time \[s\].
     pub accel_correlation_time_s: f64,
-    /// Accelerometer scale factor error magnitude [ppm].
+    /// Accelerometer scale factor error magnitude \[ppm\].
     pub accel_scale_ppm: f64,
-    /// Accelerometer misalignment magnitude [µrad].
+    /// Accelerometer misalignment magnitude \[µrad\].
     pub accel_misalignment_urad: f64,
     /// Accelerometer increment quantum [m/s].
     pub accel_quantum_mps: f64,
-    /// Accelerometer range [g].
+    /// Accelerometer range \[g\].
     pub accel_range_g: f64,
 }
 
@@ -372,7 +372,7 @@ impl ImuErrors {
 /// One measured sample from [`ImuCorruptor::apply`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Measured {
-    /// Measured Δθ [rad].
+    /// Measured Δθ \[rad\].
     pub dtheta: [f64; 3],
     /// Measured Δv [m/s].
     pub dv: [f64; 3],
@@ -425,7 +425,7 @@ impl ImuCorruptor {
         (total(0, &self.errors.gyro), total(1, &self.errors.accel))
     }
 
-    /// Measure the exact increments `dtheta` [rad], `dv` [m/s] over `dt` [s].
+    /// Measure the exact increments `dtheta` \[rad\], `dv` [m/s] over `dt` \[s\].
     pub fn apply(&mut self, dt: f64, dtheta: [f64; 3], dv: [f64; 3]) -> Measured {
         let mut flags = 0;
         let gyro = self.triad(0, dt, &dtheta, &mut flags);

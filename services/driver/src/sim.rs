@@ -33,18 +33,18 @@ use ins_navmath::rotation::Euler;
 
 use crate::record::{ImuRecord, seconds_to_ns};
 use crate::sensor::{ImuCorruptor, ImuErrors};
-use crate::trajectory::Script;
+use crate::trajectory::{RateTable, Script};
 use crate::truth::TruthRecord;
 
-/// Lowest and highest supported sample rates [Hz].
+/// Lowest and highest supported sample rates \[Hz\].
 pub const RATE_RANGE_HZ: (f64, f64) = (50.0, 2000.0);
 
 /// Simulation options.
 #[derive(Clone, Debug)]
 pub struct SimConfig {
-    /// Sample rate [Hz], 50–2000.
+    /// Sample rate \[Hz\], 50–2000.
     pub rate_hz: f64,
-    /// Length of the run [s]; the number of samples is round(duration · rate).
+    /// Length of the run \[s\]; the number of samples is round(duration · rate).
     pub duration_s: f64,
     /// Sensor errors ([`ImuErrors::ideal`] for exact increments).
     pub errors: ImuErrors,
@@ -100,7 +100,7 @@ pub struct Simulator {
 }
 
 impl Simulator {
-    /// At rest at `site` = (latitude [rad], longitude [rad], height [m]) on WGS-84 with
+    /// At rest at `site` = (latitude \[rad\], longitude \[rad\], height \[m\]) on WGS-84 with
     /// attitude `euler`.
     pub fn stationary(
         site: (f64, f64, f64),
@@ -157,6 +157,24 @@ impl Simulator {
         Self::build(motion, config)
     }
 
+    /// On a [`RateTable`] (WGS-84 coordinates).
+    pub fn rate_table(table: RateTable, config: SimConfig) -> Result<Self, SimError> {
+        let norm = table.axis.iter().map(|a| a * a).sum::<f64>().sqrt();
+        let finite = [table.lat, table.lon, table.h, table.rate]
+            .iter()
+            .all(|x| x.is_finite());
+        if !(finite
+            && table.lat.abs() <= std::f64::consts::FRAC_PI_2
+            && norm > 0.0
+            && norm.is_finite())
+        {
+            return Err(SimError::Trajectory(
+                "rate table: site, rate and a non-zero axis must be finite".into(),
+            ));
+        }
+        Self::with_trajectory(Box::new(table), Ellipsoid::WGS84, Vec::new(), config)
+    }
+
     /// Follow any closed-form trajectory (coordinates on `ellipsoid`); `boundaries` are
     /// times where its derivatives may jump (the quadrature is split there).
     pub fn with_trajectory(
@@ -193,7 +211,7 @@ impl Simulator {
         })
     }
 
-    /// Sample interval [s].
+    /// Sample interval \[s\].
     pub fn dt(&self) -> f64 {
         self.dt
     }

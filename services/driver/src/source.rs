@@ -94,7 +94,7 @@ impl Source {
         }
     }
 
-    /// Nominal sample interval [s].
+    /// Nominal sample interval \[s\].
     pub fn nominal_dt(&self) -> f64 {
         match self {
             Source::Replay(r) => r.nominal_dt(),

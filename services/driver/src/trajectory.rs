@@ -37,14 +37,14 @@ use ins_navmath::reference::{DualNum, Jet, Pose, Trajectory, jet_const};
 /// One piece of scripted motion.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Segment {
-    /// Straight and level at constant speed for `duration` [s].
+    /// Straight and level at constant speed for `duration` \[s\].
     Hold {
-        /// [s]
+        /// \[s\]
         duration: f64,
     },
     /// Straight and level with along-track acceleration `accel` [m/s²] (speed must stay ≥ 0).
     Accelerate {
-        /// [s]
+        /// \[s\]
         duration: f64,
         /// [m/s²]
         accel: f64,
@@ -52,24 +52,24 @@ pub enum Segment {
     /// Level circular arc at constant speed, heading rate `rate` [rad/s] (positive turns
     /// right, clockwise seen from above).
     Turn {
-        /// [s]
+        /// \[s\]
         duration: f64,
         /// [rad/s]
         rate: f64,
     },
-    /// Straight climb (or descent) by `height_change` [m] at constant speed, with the smooth
+    /// Straight climb (or descent) by `height_change` \[m\] at constant speed, with the smooth
     /// profile Δh (τ/T − sin(2πτ/T)/2π), so vertical speed is zero at both ends. Needs a
     /// positive speed (pitch is the flight-path angle).
     Climb {
-        /// [s]
+        /// \[s\]
         duration: f64,
-        /// [m]
+        /// \[m\]
         height_change: f64,
     },
 }
 
 impl Segment {
-    /// Length [s].
+    /// Length \[s\].
     pub fn duration(&self) -> f64 {
         match *self {
             Segment::Hold { duration }
@@ -84,9 +84,9 @@ impl Segment {
 /// heading (the sin² envelope makes it start and end at rest, so attitude stays continuous).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Vibration {
-    /// Amplitudes for roll, pitch, heading [rad].
+    /// Amplitudes for roll, pitch, heading \[rad\].
     pub amplitude: [f64; 3],
-    /// Frequency [Hz].
+    /// Frequency \[Hz\].
     pub freq_hz: f64,
 }
 
@@ -117,7 +117,7 @@ pub struct Script {
 }
 
 impl Script {
-    /// Start on WGS-84 at latitude `lat0`, longitude `lon0` [rad], height `h0` [m], with
+    /// Start on WGS-84 at latitude `lat0`, longitude `lon0` \[rad\], height `h0` \[m\], with
     /// ground speed `speed0` [m/s] along heading `heading0` [rad, clockwise from north].
     pub fn new(lat0: f64, lon0: f64, h0: f64, speed0: f64, heading0: f64) -> Self {
         let end = Piece {
@@ -183,7 +183,7 @@ impl Script {
         self
     }
 
-    /// Total scripted time [s] (after it, the motion continues straight and level).
+    /// Total scripted time \[s\] (after it, the motion continues straight and level).
     pub fn duration(&self) -> f64 {
         self.end.start
     }
@@ -343,5 +343,53 @@ impl Trajectory for Script {
         }
         let [roll, pitch, heading] = angles;
         Pose::from_geodetic(&self.ellipsoid, lat, lon, st.height, roll, pitch, heading)
+    }
+}
+
+/// A rate table at a fixed site: the body starts at attitude `initial` and turns about the
+/// fixed body axis `axis` at the constant rate `rate`, C_b^n(t) = C_b^n(0) · R(axis, rate·t).
+/// For calibrating gyro scale factors, which Earth rate alone cannot (ALGORITHMS.md,
+/// "Calibration").
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RateTable {
+    /// Latitude \[rad\].
+    pub lat: f64,
+    /// Longitude \[rad\].
+    pub lon: f64,
+    /// Height \[m\].
+    pub h: f64,
+    /// Attitude at t = 0.
+    pub initial: ins_navmath::rotation::Euler,
+    /// Rotation axis in body coordinates (normalised on use; must not be zero).
+    pub axis: [f64; 3],
+    /// Table rate [rad/s], positive counter-clockwise about `axis`.
+    pub rate: f64,
+}
+
+impl Trajectory for RateTable {
+    fn pose(&self, t: Jet) -> Pose {
+        use ins_navmath::reference::{c_ne_jet, euler_dcm_jet, geodetic_to_ecef_jet, mat_mul_jet};
+        let ell = Ellipsoid::WGS84;
+        let norm = (self.axis.iter().map(|a| a * a).sum::<f64>()).sqrt();
+        let a = self.axis.map(|x| x / norm);
+        let (s, c) = (t * self.rate).sin_cos();
+        let k = -c + 1.0;
+        // Rodrigues: R = cos·I + (1 − cos)·a aᵀ + sin·[a×].
+        let skew = [[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]];
+        let mut rot = [[jet_const(0.0); 3]; 3];
+        for (i, row) in rot.iter_mut().enumerate() {
+            for (j, r) in row.iter_mut().enumerate() {
+                let diagonal = if i == j { c } else { jet_const(0.0) };
+                *r = diagonal + k * (a[i] * a[j]) + s * skew[i][j];
+            }
+        }
+        let e = self.initial;
+        let c_bn0 = euler_dcm_jet(jet_const(e.roll), jet_const(e.pitch), jet_const(e.heading));
+        let (lat, lon) = (jet_const(self.lat), jet_const(self.lon));
+        let c_ne = c_ne_jet(lat, lon);
+        Pose {
+            r_e: geodetic_to_ecef_jet(&ell, lat, lon, jet_const(self.h)),
+            c_be: mat_mul_jet(&c_ne, &mat_mul_jet(&c_bn0, &rot)),
+        }
     }
 }

@@ -2,8 +2,8 @@
 //!
 //! The truth file has `#` comment lines, then the header
 //! `seq,t,lat_deg,lon_deg,h_m,ve,vn,vu,roll_deg,pitch_deg,heading_deg,bgx,bgy,bgz,bax,bay,baz`
-//! and one line per sample: sequence number, end-of-interval time [s], geodetic position,
-//! ENU velocity [m/s], Euler angles (`ALGORITHMS.md` conventions) [deg] at the end of the
+//! and one line per sample: sequence number, end-of-interval time \[s\], geodetic position,
+//! ENU velocity [m/s], Euler angles (`ALGORITHMS.md` conventions) \[deg\] at the end of the
 //! interval, and the total gyro [rad/s] and accelerometer [m/s²] biases applied to that
 //! sample (constant + Gauss–Markov), so calibration and alignment can be scored.
 
@@ -16,21 +16,21 @@ use std::path::Path;
 pub struct TruthRecord {
     /// Sequence number of the [`crate::ImuRecord`] it belongs to.
     pub seq: u64,
-    /// End-of-interval time [ns].
+    /// End-of-interval time \[ns\].
     pub t_ns: i64,
-    /// Geodetic latitude [rad].
+    /// Geodetic latitude \[rad\].
     pub latitude: f64,
-    /// Longitude [rad].
+    /// Longitude \[rad\].
     pub longitude: f64,
-    /// Height above the ellipsoid [m].
+    /// Height above the ellipsoid \[m\].
     pub height: f64,
     /// Velocity east, north, up [m/s].
     pub velocity: [f64; 3],
-    /// Roll γ, right wing down positive [rad].
+    /// Roll γ, right wing down positive \[rad\].
     pub roll: f64,
-    /// Pitch θ, nose up positive [rad].
+    /// Pitch θ, nose up positive \[rad\].
     pub pitch: f64,
-    /// Heading ψ, clockwise from north, 0..2π [rad].
+    /// Heading ψ, clockwise from north, 0..2π \[rad\].
     pub heading: f64,
     /// Total gyro bias applied to this sample [rad/s].
     pub gyro_bias: [f64; 3],

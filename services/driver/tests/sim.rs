@@ -331,3 +331,39 @@ fn truth_csv_has_one_line_per_sample() {
     assert!((last[2] - 0.7f64.to_degrees()).abs() < 1e-9);
     assert!((last[10] - 45.0).abs() < 1e-9);
 }
+
+/// On a rate table turning at ω about body axis a, ω_ib^b = ω a + C_n^b(t) ω_ie^n; over whole
+/// turns the Earth-rate part perpendicular to a averages out, leaving ω + a·ω_ie^b(0) along a.
+#[test]
+fn rate_table_turns_at_the_table_rate() {
+    let lat = 35f64.to_radians();
+    let initial = Euler::from_degrees(0.0, 0.0, 20.0);
+    let rate = 30f64.to_radians();
+    let table = ins_driver::trajectory::RateTable {
+        lat,
+        lon: 1.0,
+        h: 50.0,
+        initial,
+        axis: [0.0, 0.0, 1.0],
+        rate,
+    };
+    let turns_s = 360.0 / 30.0 * 2.0; // two full turns
+    let sim = Simulator::rate_table(table, config(200.0, turns_s)).unwrap();
+    let mut sum = Vector3::zeros();
+    let mut last = None;
+    for (imu, truth) in sim {
+        sum += v(imu.dtheta);
+        last = Some(truth);
+    }
+    let w_ie_b0 = initial.to_dcm().transpose() * Vector3::new(0.0, U * lat.cos(), U * lat.sin());
+    let expected_z = (rate + w_ie_b0.z) * turns_s;
+    assert!(
+        (sum.z - expected_z).abs() < 1e-12 * expected_z,
+        "{} vs {expected_z}",
+        sum.z
+    );
+    assert!(sum.x.abs() < 1e-9 && sum.y.abs() < 1e-9, "{sum}");
+    // After two whole turns (counter-clockwise about up) the heading is back to 20°.
+    let h = last.unwrap().heading.to_degrees();
+    assert!((h - 20.0).abs() < 1e-6, "{h}");
+}

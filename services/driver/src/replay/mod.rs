@@ -4,7 +4,7 @@
 //! Formats ([`Format`]):
 //! - [`Format::Csv`], the project CSV: `#` comment lines, a header naming the columns
 //!   `t,dthx,dthy,dthz,dvx,dvy,dvz` (any order; further columns are ignored), then one line per
-//!   sample: `t` the end of the interval [s], strictly increasing, increments in rad and m/s,
+//!   sample: `t` the end of the interval \[s\], strictly increasing, increments in rad and m/s,
 //!   body RFU.
 //! - [`Format::Psins`], PSINS SIMU `.imu` text: `%` comments, three header lines
 //!   ([`PsinsHeader`]), then six integer counts per line (gyro x y z, accelerometer x y z).
@@ -100,7 +100,7 @@ impl Default for RangeLimits {
 /// Options of a replay.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ReplayConfig {
-    /// Nominal sample interval [s] for CSV and KF-GINS; `None`: the median of the first 20
+    /// Nominal sample interval \[s\] for CSV and KF-GINS; `None`: the median of the first 20
     /// intervals. Ignored for PSINS (the header gives it).
     pub nominal_dt: Option<f64>,
     /// An interval longer than `gap_factor` × nominal is a gap (default 1.5).
@@ -304,7 +304,7 @@ impl<R: BufRead> Replay<R> {
         }
     }
 
-    /// Nominal sample interval [s] in use.
+    /// Nominal sample interval \[s\] in use.
     pub fn nominal_dt(&self) -> f64 {
         self.nominal_dt
     }

@@ -17,34 +17,34 @@ pub(super) const COLUMNS: [&str; 6] = [
 /// The three header lines of a PSINS SIMU file (units as in the file).
 #[derive(Clone, Debug, PartialEq)]
 pub struct PsinsHeader {
-    /// Initial pitch [deg] ("maybe inaccurate").
+    /// Initial pitch \[deg\] ("maybe inaccurate").
     pub pitch0_deg: f64,
-    /// Initial roll [deg].
+    /// Initial roll \[deg\].
     pub roll0_deg: f64,
-    /// Initial yaw in PSINS's convention: counter-clockwise from north [deg].
+    /// Initial yaw in PSINS's convention: counter-clockwise from north \[deg\].
     pub yaw0_deg: f64,
     /// Initial velocity east, north, up [m/s].
     pub velocity0: [f64; 3],
-    /// Latitude [deg].
+    /// Latitude \[deg\].
     pub latitude_deg: f64,
-    /// Longitude [deg].
+    /// Longitude \[deg\].
     pub longitude_deg: f64,
-    /// Height [m].
+    /// Height \[m\].
     pub height_m: f64,
-    /// Time of the start of the first sample [s].
+    /// Time of the start of the first sample \[s\].
     pub t0_s: f64,
-    /// Sampling interval [ms].
+    /// Sampling interval \[ms\].
     pub interval_ms: f64,
     /// Gravity used for the accelerometer scale [m/s²].
     pub gravity: f64,
-    /// Gyro scale per count [arcsec], x y z.
+    /// Gyro scale per count \[arcsec\], x y z.
     pub gyro_scale_arcsec: [f64; 3],
     /// Accelerometer scale per count [µg·s], x y z.
     pub accel_scale_ug_s: [f64; 3],
 }
 
 impl PsinsHeader {
-    /// Sampling interval [s].
+    /// Sampling interval \[s\].
     pub fn interval_s(&self) -> f64 {
         self.interval_ms * 1e-3
     }
