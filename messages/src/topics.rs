@@ -15,7 +15,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::Stamped;
 use crate::layout::Layout;
 use crate::{
-    AlignmentState, AttitudeSample, CorrectedImu, Heartbeat, HealthStatus, HeightAiding,
+    AlignmentState, AttitudeSample, CorrectedImu, HealthStatus, Heartbeat, HeightAiding,
     ModeCommand, NavSolution, RawImu, TruthSample,
 };
 

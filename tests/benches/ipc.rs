@@ -12,7 +12,10 @@ fn run(domain_tag: &str, count: u64, rate: f64) -> (serde_json::Value, serde_jso
     let domain = unique_domain(domain_tag);
     let _guard = DomainGuard(domain.clone());
     let exe = Path::new(PROBE);
-    let mut sub = Proc::spawn("sub", probe(exe, &domain, &["subscribe", "--instance", "sub"]));
+    let mut sub = Proc::spawn(
+        "sub",
+        probe(exe, &domain, &["subscribe", "--instance", "sub"]),
+    );
     let count_s = count.to_string();
     let rate_s = rate.to_string();
     let mut publ = Proc::spawn(
@@ -21,7 +24,13 @@ fn run(domain_tag: &str, count: u64, rate: f64) -> (serde_json::Value, serde_jso
             exe,
             &domain,
             &[
-                "publish", "--count", &count_s, "--rate", &rate_s, "--wait-ready", "sub",
+                "publish",
+                "--count",
+                &count_s,
+                "--rate",
+                &rate_s,
+                "--wait-ready",
+                "sub",
             ],
         ),
     );

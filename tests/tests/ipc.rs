@@ -17,7 +17,11 @@ fn exe() -> &'static Path {
 /// memory but iceoryx2's one global management segment of the domain, which the next run
 /// reuses.
 fn assert_domain_clean(domain: &ins_runtime::Domain) {
-    assert_eq!(alive_nodes(domain).unwrap(), 0, "live nodes left in {domain}");
+    assert_eq!(
+        alive_nodes(domain).unwrap(),
+        0,
+        "live nodes left in {domain}"
+    );
     let shm: Vec<_> = leftover_files(domain)
         .into_iter()
         .filter(|p| p.starts_with("/dev/shm"))
@@ -186,8 +190,14 @@ fn two_domains_at_the_same_time_do_not_interfere() {
     let _gb = DomainGuard(b.clone());
     let (na, nb) = (30_000u64, 17_000u64);
     // Same instance names in both domains: only the domain separates them.
-    let mut sa = Proc::spawn("sub a", probe(exe(), &a, &["subscribe", "--instance", "sub"]));
-    let mut sb = Proc::spawn("sub b", probe(exe(), &b, &["subscribe", "--instance", "sub"]));
+    let mut sa = Proc::spawn(
+        "sub a",
+        probe(exe(), &a, &["subscribe", "--instance", "sub"]),
+    );
+    let mut sb = Proc::spawn(
+        "sub b",
+        probe(exe(), &b, &["subscribe", "--instance", "sub"]),
+    );
     let pub_args = |n: u64| {
         vec![
             "publish".to_string(),

@@ -34,7 +34,10 @@ impl StageArgs {
     /// Sets up logging and returns the stage options.
     pub fn init(&self, stage: StageId) -> StageOptions {
         init_logging(self.log_format, "info");
-        let instance = self.instance.clone().unwrap_or_else(|| stage.name().to_string());
+        let instance = self
+            .instance
+            .clone()
+            .unwrap_or_else(|| stage.name().to_string());
         let mut options = StageOptions::new(stage, &instance, self.domain.clone());
         options.heartbeat_period = Duration::from_millis(self.heartbeat_ms.max(1));
         options.lossless_give_up = Duration::from_millis(self.lossless_give_up_ms);

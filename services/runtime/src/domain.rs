@@ -127,8 +127,14 @@ mod tests {
     fn validates_names() {
         assert!(Domain::new("test_42-a").is_ok());
         assert_eq!(Domain::new(""), Err(DomainError::Empty));
-        assert!(matches!(Domain::new("a/b"), Err(DomainError::BadCharacter(_))));
-        assert!(matches!(Domain::new(&"x".repeat(41)), Err(DomainError::TooLong(_))));
+        assert!(matches!(
+            Domain::new("a/b"),
+            Err(DomainError::BadCharacter(_))
+        ));
+        assert!(matches!(
+            Domain::new(&"x".repeat(41)),
+            Err(DomainError::TooLong(_))
+        ));
     }
 
     #[test]

@@ -180,8 +180,7 @@ impl<T: Topic> Output<T> {
                     .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
                     .set_backpressure_handler(move |info: &BackpressureInfo| {
                         let mut stuck = stuck.lock().unwrap_or_else(|p| p.into_inner());
-                        if stuck.contains(&info.receiver_port_id) || info.elapsed_time >= give_up
-                        {
+                        if stuck.contains(&info.receiver_port_id) || info.elapsed_time >= give_up {
                             if stuck.insert(info.receiver_port_id) {
                                 tracing::warn!(
                                     receiver = info.receiver_port_id,
@@ -250,7 +249,9 @@ impl<T: Topic> Output<T> {
             }
         })?;
         self.seq.set(seq + 1);
-        self.counters.published.set(self.counters.published.get() + 1);
+        self.counters
+            .published
+            .set(self.counters.published.get() + 1);
         Ok(())
     }
 

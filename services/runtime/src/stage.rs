@@ -159,7 +159,11 @@ impl Stage {
 
     /// A subscriber.
     pub fn subscriber<T: Topic>(&self) -> Result<Input<T>, SetupError> {
-        Input::new(&self.node, self.options.domain.as_str(), self.counters.clone())
+        Input::new(
+            &self.node,
+            self.options.domain.as_str(),
+            self.counters.clone(),
+        )
     }
 
     /// Sets the lifecycle state and announces it at once in a heartbeat.
@@ -314,12 +318,12 @@ impl Stage {
         instances: &[&str],
         timeout: Duration,
     ) -> Result<(), ReceiveError> {
-        let heartbeats = self
-            .subscriber::<HeartbeatTopic>()
-            .map_err(|e| ReceiveError::Receive {
-                service: HeartbeatTopic::SPEC.service_name(),
-                reason: e.to_string(),
-            })?;
+        let heartbeats =
+            self.subscriber::<HeartbeatTopic>()
+                .map_err(|e| ReceiveError::Receive {
+                    service: HeartbeatTopic::SPEC.service_name(),
+                    reason: e.to_string(),
+                })?;
         let mut missing: Vec<&str> = instances.to_vec();
         let start = Instant::now();
         while !missing.is_empty() {

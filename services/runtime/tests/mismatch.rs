@@ -61,7 +61,10 @@ fn swapped_fields_are_refused_by_the_layout_fingerprint() {
     let a = stage(&d, "current");
     let _publisher = a.publisher::<RawImuTopic>().unwrap();
     let b = stage(&d, "old_build");
-    let err = b.subscriber::<SwappedTopic>().err().expect("must be refused");
+    let err = b
+        .subscriber::<SwappedTopic>()
+        .err()
+        .expect("must be refused");
     let text = err.to_string();
     assert!(matches!(err, SetupError::Service { .. }), "{text}");
     assert!(text.contains("ins/v1/imu/raw"), "{text}");
