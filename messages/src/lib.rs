@@ -264,10 +264,11 @@ wire_type! {
     pub struct AttitudeSample as "ins::AttitudeSample/v1" {
         /// Header of the input sample.
         pub header: Header,
-        /// Attitude q_b^n (w, x, y, z).
+        /// Attitude q_b^n (w, x, y, z), n being the mechanization frame (the wander frame in
+        /// the wander-azimuth mechanization).
         pub q_bn: [f64; 4],
         /// Rotation- and sculling-compensated specific-force velocity increment in the
-        /// navigation frame [m/s].
+        /// mechanization frame [m/s].
         pub dv_n: [f64; 3],
         /// Sample interval [s].
         pub dt: f64,
@@ -303,10 +304,13 @@ wire_type! {
         pub height: f64,
         /// Velocity East, North, Up [m/s].
         pub vel_enu: [f64; 3],
-        /// Attitude q_b^n (w, x, y, z).
+        /// Attitude q_b^n, ENU (w, x, y, z).
         pub q_bn: [f64; 4],
         /// Roll, pitch, true heading [rad].
         pub euler: [f64; 3],
+        /// Absolute angular rate ω_in^n of the mechanization frame at this solution, in that
+        /// frame [rad/s]: what the attitude stage needs for its frame-rate compensation.
+        pub frame_rate: [f64; 3],
         /// Mode ([`Mode`] as `u32`).
         pub mode: u32,
         /// `NAV_*` flags.
