@@ -1,13 +1,20 @@
-//! `ins`: the supervisor binary. Subcommands live in `commands/`.
+//! `ins`: the supervisor binary. Subcommands live in `commands/`; the launch file, the mode
+//! sequence, the process management and the outputs in their own modules.
 
 mod commands;
+mod launch;
+mod output;
+mod process;
+mod run;
+mod sequencer;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-/// Strapdown INS supervisor.
+/// Strapdown INS supervisor: runs the stage processes over shared memory, sequences coarse
+/// leveling → fine leveling → gyrocompassing → navigate, and writes the solution.
 #[derive(Debug, Parser)]
 #[command(name = "ins", version, about)]
 struct Cli {
@@ -17,6 +24,18 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run the system from a launch file (default: the built-in launch/default.toml, a
+    /// simulated navigation-grade IMU on a stationary base: alignment, then navigation).
+    #[command(after_help = commands::run::EXAMPLES)]
+    Run(commands::run::RunArgs),
+    /// Validate a launch file: names the key and the problem of every error.
+    Check {
+        /// The launch file.
+        launch: PathBuf,
+        /// Override a value, as with `ins run --set`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+    },
     /// Multi-position calibration (lecture 22): estimate accelerometer bias, scale factor and
     /// misalignment and the gyro biases from static recordings, and write the calibration file.
     #[command(after_help = commands::calibrate::EXAMPLE)]
@@ -31,8 +50,12 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result = match cli.command {
-        Command::Calibrate { plan, out } => commands::calibrate::run(&plan, &out),
+    let result: Result<(), String> = match cli.command {
+        Command::Run(args) => commands::run::run(args),
+        Command::Check { launch, set } => commands::run::check(&launch, &set),
+        Command::Calibrate { plan, out } => {
+            commands::calibrate::run(&plan, &out).map_err(|e| e.to_string())
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,3 +1,4 @@
-//! One module per subcommand; each keeps its logic in the stage libraries.
+//! One module per subcommand; each keeps its logic in the libraries and modules it calls.
 
 pub mod calibrate;
+pub mod run;

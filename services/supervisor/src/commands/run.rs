@@ -1,0 +1,221 @@
+//! `ins run` and `ins check`.
+
+use std::path::{Path, PathBuf};
+
+use clap::{Args, ValueEnum};
+
+use crate::launch;
+use crate::run::{RunOptions, prepare_output};
+
+/// Examples shown after `ins run --help`.
+pub const EXAMPLES: &str = "\
+Examples:
+  ins run                                   the main job (built-in launch/default.toml)
+  ins run --out out/                        ... writing out/solution.csv and out/summary.json
+  ins run --imu lasergyro.imu --imu-format psins --out out/
+                                            replay a recording (site from its header)
+  ins run --imu drive.csv --lat 55.75 --lon 37.62 --height 150 --initial-attitude 0,0,90
+                                            navigate from a known attitude, no alignment
+  ins run launch/default.toml --set source.duration_s=300 --set site.lat_deg=40
+  ins run --realtime                        pace the replay at the sensor rate
+
+Exit status: 0 on success; 1 with a message saying what is wrong otherwise.";
+
+/// Replay file formats.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum ImuFormat {
+    /// The project CSV: `t,dthx,dthy,dthz,dvx,dvy,dvz`.
+    Csv,
+    /// PSINS SIMU `.imu` text.
+    Psins,
+    /// KF-GINS text (front-right-down).
+    Kfgins,
+}
+
+impl ImuFormat {
+    fn name(self) -> &'static str {
+        match self {
+            ImuFormat::Csv => "csv",
+            ImuFormat::Psins => "psins",
+            ImuFormat::Kfgins => "kfgins",
+        }
+    }
+}
+
+/// Options of `ins run`.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Launch file (default: the built-in launch/default.toml).
+    pub launch: Option<PathBuf>,
+    /// Replay this IMU file instead of the launch file's source.
+    #[arg(long)]
+    pub imu: Option<PathBuf>,
+    /// Format of --imu (default: from the file name: .csv, .imu, .txt).
+    #[arg(long, value_enum, requires = "imu")]
+    pub imu_format: Option<ImuFormat>,
+    /// Site latitude [deg].
+    #[arg(long, allow_hyphen_values = true)]
+    pub lat: Option<f64>,
+    /// Site longitude [deg].
+    #[arg(long, allow_hyphen_values = true)]
+    pub lon: Option<f64>,
+    /// Site height [m].
+    #[arg(long, allow_hyphen_values = true)]
+    pub height: Option<f64>,
+    /// Skip the alignment: navigate from ROLL,PITCH,HEADING [deg] from the first sample.
+    #[arg(long, value_name = "ROLL,PITCH,HEADING", allow_hyphen_values = true)]
+    pub initial_attitude: Option<String>,
+    /// Initial velocity VE,VN,VU [m/s] with --initial-attitude.
+    #[arg(
+        long,
+        value_name = "VE,VN,VU",
+        requires = "initial_attitude",
+        allow_hyphen_values = true
+    )]
+    pub initial_velocity: Option<String>,
+    /// Height aiding: CSV `t,h_m`.
+    #[arg(long)]
+    pub baro: Option<PathBuf>,
+    /// Pace the replay at the sensor rate.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Write DIR/solution.csv and DIR/summary.json.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Override any launch-file value, e.g. --set source.duration_s=300.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+fn triple(text: &str, what: &str) -> Result<[f64; 3], String> {
+    let v: Vec<&str> = text.split(',').collect();
+    if v.len() != 3 {
+        return Err(format!(
+            "{what}: expected three comma-separated numbers, got {text:?}"
+        ));
+    }
+    let mut out = [0.0; 3];
+    for (o, s) in out.iter_mut().zip(v) {
+        *o = s
+            .trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| format!("{what}: {s:?} is not a number"))?;
+    }
+    Ok(out)
+}
+
+fn absolute(p: &Path) -> String {
+    let abs = if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        std::env::current_dir().unwrap_or_default().join(p)
+    };
+    // A TOML string: quote and escape.
+    toml::Value::String(abs.display().to_string()).to_string()
+}
+
+/// Runs `ins run`.
+pub fn run(args: RunArgs) -> Result<(), String> {
+    ins_runtime::logging::init_logging(ins_runtime::logging::LogFormat::Human, "warn");
+    let mut set = Vec::new();
+    if let Some(imu) = &args.imu {
+        if !imu.is_file() {
+            return Err(format!("--imu {}: no such file", imu.display()));
+        }
+        set.push("source.kind=replay".to_string());
+        set.push(format!("source.path={}", absolute(imu)));
+        let format = args
+            .imu_format
+            .map(|f| f.name().to_string())
+            .or_else(|| {
+                ins_driver::Format::detect(imu).map(|f| {
+                    match f {
+                        ins_driver::Format::Csv => "csv",
+                        ins_driver::Format::Psins => "psins",
+                        ins_driver::Format::KfGins => "kfgins",
+                    }
+                    .to_string()
+                })
+            })
+            .ok_or_else(|| {
+                format!(
+                    "--imu {}: cannot tell the format from the name; give --imu-format",
+                    imu.display()
+                )
+            })?;
+        if format == "psins" && args.lat.is_none() && args.lon.is_none() {
+            // The PSINS header names the site.
+            let replay = ins_driver::Replay::open(
+                imu,
+                ins_driver::Format::Psins,
+                ins_driver::ReplayConfig::default(),
+            )
+            .map_err(|e| e.to_string())?;
+            if let Some(h) = replay.psins_header() {
+                set.push(format!("site.lat_deg={}", h.latitude_deg));
+                set.push(format!("site.lon_deg={}", h.longitude_deg));
+                if args.height.is_none() {
+                    set.push(format!("site.height_m={}", h.height_m));
+                }
+            }
+        }
+        set.push(format!("source.format=\"{format}\""));
+    }
+    if let Some(v) = args.lat {
+        set.push(format!("site.lat_deg={v}"));
+    }
+    if let Some(v) = args.lon {
+        set.push(format!("site.lon_deg={v}"));
+    }
+    if let Some(v) = args.height {
+        set.push(format!("site.height_m={v}"));
+    }
+    if let Some(b) = &args.baro {
+        set.push(format!("source.baro={}", absolute(b)));
+    }
+    if args.realtime {
+        set.push("source.realtime=true".into());
+    }
+    if let Some(o) = &args.out {
+        set.push(format!("output.dir={}", absolute(o)));
+    }
+    set.extend(args.set.iter().cloned());
+    let opts = RunOptions {
+        initial_attitude: args
+            .initial_attitude
+            .as_deref()
+            .map(|s| triple(s, "--initial-attitude"))
+            .transpose()?,
+        initial_velocity: args
+            .initial_velocity
+            .as_deref()
+            .map(|s| triple(s, "--initial-velocity"))
+            .transpose()?
+            .unwrap_or([0.0; 3]),
+    };
+    let plan = launch::load(args.launch.as_deref(), &set).map_err(|e| e.to_string())?;
+    if let Some(dir) = &plan.output_dir {
+        prepare_output(dir).map_err(|e| e.to_string())?;
+    }
+    crate::run::run(&plan, &opts)
+        .map(|_| ())
+        .map_err(|e| e.to_string())
+}
+
+/// Runs `ins check`.
+pub fn check(path: &Path, set: &[String]) -> Result<(), String> {
+    let plan = launch::load(Some(path), set).map_err(|e| e.to_string())?;
+    println!(
+        "{}: ok ({} stages, source {}, domain {})",
+        plan.origin,
+        plan.stages.len(),
+        match &plan.source {
+            launch::SourcePlan::Sim { .. } => "simulator".to_string(),
+            launch::SourcePlan::Replay { path, .. } => path.display().to_string(),
+        },
+        plan.runtime.domain
+    );
+    Ok(())
+}

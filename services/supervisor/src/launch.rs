@@ -1,0 +1,702 @@
+//! Launch files: what to run and how to sequence it.
+//!
+//! Read in two steps, as `ripgrep` does with its arguments: a raw serde struct
+//! ([`RawLaunch`], `deny_unknown_fields`, so a typo is an error), then [`LaunchPlan`], in which
+//! every value is checked and every reference resolved. Every error names the file, the key
+//! and the problem. `--set KEY=VALUE` overrides are applied to the TOML tree before both steps,
+//! so an override is checked like a line of the file.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use ins_runtime::config::{ConfigError, RuntimeConfig, parse_toml};
+use serde::Deserialize;
+
+/// The launch file used when none is given (`launch/default.toml`, built in).
+pub const DEFAULT_LAUNCH: &str = include_str!("../../../launch/default.toml");
+/// Name under which the built-in launch file appears in messages.
+pub const DEFAULT_LAUNCH_NAME: &str = "launch/default.toml (built in)";
+
+/// The stages of the pipeline, in start order (consumers first, the driver last).
+pub const STAGES: [&str; 6] = [
+    "health",
+    "navigation",
+    "attitude",
+    "alignment",
+    "calibration",
+    "driver",
+];
+
+/// A launch file as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawLaunch {
+    /// Shared-memory runtime settings; `domain = "auto"` gives each run its own domain.
+    #[serde(default)]
+    pub runtime: RuntimeConfig,
+    /// The initial position.
+    pub site: RawSite,
+    /// Where the IMU samples come from.
+    pub source: RawSource,
+    /// Criteria and timeouts of the mode sequence.
+    #[serde(default)]
+    pub mode_plan: RawModePlan,
+    /// One table per stage: `[stages.driver]`, `[stages.calibration]`, …
+    pub stages: BTreeMap<String, RawStage>,
+    /// Outputs.
+    #[serde(default)]
+    pub output: RawOutput,
+}
+
+/// `[site]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSite {
+    /// Latitude [deg], −90..90. Example: `lat_deg = 55.75`.
+    pub lat_deg: f64,
+    /// Longitude [deg], −180..360.
+    pub lon_deg: f64,
+    /// Height above the ellipsoid [m].
+    #[serde(default)]
+    pub height_m: f64,
+}
+
+/// `[source]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSource {
+    /// `"sim"` (the simulator) or `"replay"` (a recorded file).
+    pub kind: String,
+    /// Replay: the recording. Relative paths are relative to the launch file.
+    pub path: Option<PathBuf>,
+    /// Replay: `csv`, `psins` or `kfgins` (default: from the file name).
+    pub format: Option<String>,
+    /// Simulator: `navigation`, `tactical`, `consumer` or `perfect`.
+    #[serde(default = "default_grade")]
+    pub grade: String,
+    /// Simulator: length of the run [s].
+    #[serde(default = "default_duration")]
+    pub duration_s: f64,
+    /// Simulator: sample rate [Hz], 50..2000.
+    #[serde(default = "default_rate")]
+    pub rate_hz: f64,
+    /// Simulator: true roll, pitch, heading [deg].
+    #[serde(default)]
+    pub attitude_deg: [f64; 3],
+    /// Simulator: seed of the sensor errors and noise.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Pace the samples at the sensor rate instead of as fast as possible.
+    #[serde(default)]
+    pub realtime: bool,
+    /// Replay at this multiple of real time (overrides `realtime`).
+    pub speed: Option<f64>,
+    /// Height aiding, CSV `t,h_m`.
+    pub baro: Option<PathBuf>,
+}
+
+fn default_grade() -> String {
+    "navigation".into()
+}
+fn default_duration() -> f64 {
+    900.0
+}
+fn default_rate() -> f64 {
+    200.0
+}
+fn default_seed() -> u64 {
+    1
+}
+
+/// `[mode_plan]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawModePlan {
+    /// Sample time between alignment checkpoints [s].
+    pub checkpoint_s: f64,
+    /// Coarse leveling: `min_s`, `max_s`.
+    pub coarse_leveling: RawPhase,
+    /// Fine leveling.
+    pub fine_leveling: RawPhase,
+    /// Gyrocompassing.
+    pub gyrocompassing: RawPhase,
+    /// What to do when the alignment reports motion: `"restart"` (coarse leveling again) or
+    /// `"fault"`.
+    pub on_motion: String,
+    /// What to do when a phase reaches `max_s` without converging: `"continue"` (go on, flag
+    /// it) or `"fault"`.
+    pub on_timeout: String,
+    /// A solution is a fault when the health stage reports the IMU stream stopped for this
+    /// long [ms].
+    pub imu_stopped_ms: u64,
+}
+
+impl Default for RawModePlan {
+    fn default() -> Self {
+        RawModePlan {
+            checkpoint_s: 1.0,
+            coarse_leveling: RawPhase {
+                min_s: 10.0,
+                max_s: 30.0,
+            },
+            fine_leveling: RawPhase {
+                min_s: 60.0,
+                max_s: 120.0,
+            },
+            gyrocompassing: RawPhase {
+                min_s: 120.0,
+                max_s: 600.0,
+            },
+            on_motion: "restart".into(),
+            on_timeout: "continue".into(),
+            imu_stopped_ms: 2000,
+        }
+    }
+}
+
+/// Times of one phase.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPhase {
+    /// Shortest time in the phase [s] (sample time).
+    pub min_s: f64,
+    /// Longest time in the phase [s]: the timeout.
+    pub max_s: f64,
+}
+
+/// `[stages.NAME]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawStage {
+    /// The executable implementing the stage: a path, or a name looked up next to `ins` and
+    /// then in `PATH`. Swap a stage by changing this line.
+    pub exe: String,
+    /// Extra arguments appended to the ones the supervisor gives.
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// Restart policy.
+    #[serde(default)]
+    pub restart: RawRestart,
+}
+
+/// `restart = { policy = "on-failure", max = 3, window_s = 60, backoff_ms = 200 }`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawRestart {
+    /// `never`, `on-failure` or `always`.
+    pub policy: String,
+    /// Most restarts within `window_s`.
+    pub max: u32,
+    /// The window [s] (wall-clock).
+    pub window_s: f64,
+    /// Wait before the first restart [ms]; doubles with each restart in the window.
+    pub backoff_ms: u64,
+}
+
+impl Default for RawRestart {
+    fn default() -> Self {
+        RawRestart {
+            policy: "on-failure".into(),
+            max: 3,
+            window_s: 60.0,
+            backoff_ms: 200,
+        }
+    }
+}
+
+/// `[output]`.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawOutput {
+    /// Directory for `solution.csv` and `summary.json` (none: no files).
+    pub dir: Option<PathBuf>,
+}
+
+/// Restart policy of a stage.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RestartPolicy {
+    /// Never restart.
+    Never,
+    /// Restart when the stage exits with an error or a signal.
+    OnFailure,
+    /// Restart whenever the stage exits before the run ends.
+    Always,
+}
+
+/// A checked stage.
+#[derive(Debug, Clone)]
+pub struct StagePlan {
+    /// Stage name (`driver`, …), also its instance name.
+    pub name: String,
+    /// Resolved executable.
+    pub exe: PathBuf,
+    /// Extra arguments.
+    pub args: Vec<String>,
+    /// Restart policy.
+    pub restart: RestartPolicy,
+    /// Most restarts in the window.
+    pub max_restarts: u32,
+    /// Window [s].
+    pub window_s: f64,
+    /// First backoff [ms].
+    pub backoff_ms: u64,
+}
+
+/// The IMU source.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SourcePlan {
+    /// The simulator, stationary at the site.
+    Sim {
+        /// Preset grade.
+        grade: String,
+        /// Run length [s].
+        duration_s: f64,
+        /// Rate [Hz].
+        rate_hz: f64,
+        /// True roll, pitch, heading [deg].
+        attitude_deg: [f64; 3],
+        /// Seed.
+        seed: u64,
+    },
+    /// A recording.
+    Replay {
+        /// The file.
+        path: PathBuf,
+        /// Its format, if given.
+        format: Option<String>,
+    },
+}
+
+/// Phase limits in sample time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PhaseLimits {
+    /// Shortest [s].
+    pub min_s: f64,
+    /// Longest [s].
+    pub max_s: f64,
+}
+
+/// The checked mode plan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModePlan {
+    /// Checkpoint spacing [s].
+    pub checkpoint_s: f64,
+    /// Coarse leveling.
+    pub coarse: PhaseLimits,
+    /// Fine leveling.
+    pub fine: PhaseLimits,
+    /// Gyrocompassing.
+    pub gyrocompass: PhaseLimits,
+    /// Restart the alignment on motion (else fault).
+    pub restart_on_motion: bool,
+    /// Fault on a phase timeout (else continue).
+    pub fault_on_timeout: bool,
+    /// IMU stopped limit [ms].
+    pub imu_stopped_ms: u64,
+}
+
+/// A checked launch file.
+#[derive(Debug, Clone)]
+pub struct LaunchPlan {
+    /// Where it came from.
+    pub origin: String,
+    /// Runtime settings; `domain` resolved (never `auto`).
+    pub runtime: RuntimeConfig,
+    /// Site: latitude, longitude [deg], height [m].
+    pub site: (f64, f64, f64),
+    /// Source.
+    pub source: SourcePlan,
+    /// Real-time pacing factor (None: as fast as possible).
+    pub speed: Option<f64>,
+    /// Height aiding file.
+    pub baro: Option<PathBuf>,
+    /// Mode plan.
+    pub mode_plan: ModePlan,
+    /// Stages by name.
+    pub stages: BTreeMap<String, StagePlan>,
+    /// Output directory.
+    pub output_dir: Option<PathBuf>,
+}
+
+/// Reads a launch file (or the built-in default with `path = None`), applies `--set`
+/// overrides, and checks it.
+pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<LaunchPlan, ConfigError> {
+    let (origin, text, base) = match path {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).map_err(|e| ConfigError {
+                file: p.display().to_string(),
+                line: None,
+                key: String::new(),
+                reason: format!("cannot read: {e}"),
+            })?;
+            let base = p.parent().map(Path::to_path_buf).unwrap_or_default();
+            (p.display().to_string(), text, base)
+        }
+        None => (
+            DEFAULT_LAUNCH_NAME.to_string(),
+            DEFAULT_LAUNCH.to_string(),
+            std::env::current_dir().unwrap_or_default(),
+        ),
+    };
+    let text = apply_overrides(&text, &origin, overrides)?;
+    let raw: RawLaunch = parse_toml(&text, &origin)?;
+    validate(raw, &origin, &base)
+}
+
+/// Applies `KEY=VALUE` overrides (dotted keys; the value is TOML, or a bare string) to the
+/// text of a launch file, returning the new text.
+pub fn apply_overrides(
+    text: &str,
+    origin: &str,
+    overrides: &[String],
+) -> Result<String, ConfigError> {
+    if overrides.is_empty() {
+        return Ok(text.to_string());
+    }
+    let mut doc: toml::Table = parse_toml(text, origin)?;
+    for o in overrides {
+        let (key, value) = o.split_once('=').ok_or_else(|| {
+            ConfigError::invalid("--set", o, "expected KEY=VALUE, e.g. site.lat_deg=45.0")
+        })?;
+        let key = key.trim();
+        let value = parse_value(value.trim());
+        let parts: Vec<&str> = key.split('.').collect();
+        if parts.iter().any(|p| p.is_empty()) {
+            return Err(ConfigError::invalid("--set", key, "empty key component"));
+        }
+        let mut table = &mut doc;
+        for p in &parts[..parts.len() - 1] {
+            let entry = table
+                .entry(p.to_string())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            table = entry.as_table_mut().ok_or_else(|| {
+                ConfigError::invalid("--set", key, format!("`{p}` is not a table"))
+            })?;
+        }
+        table.insert(parts[parts.len() - 1].to_string(), value);
+    }
+    toml::to_string(&doc).map_err(|e| ConfigError::invalid("--set", "", e.to_string()))
+}
+
+fn parse_value(v: &str) -> toml::Value {
+    // A TOML value (number, bool, array, quoted string), else the text as a string.
+    match toml::from_str::<toml::Table>(&format!("v = {v}")) {
+        Ok(mut t) => t
+            .remove("v")
+            .unwrap_or_else(|| toml::Value::String(v.into())),
+        Err(_) => toml::Value::String(v.to_string()),
+    }
+}
+
+fn check_range(origin: &str, key: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if !(v.is_finite() && v >= lo && v <= hi) {
+        return Err(ConfigError::invalid(
+            origin,
+            key,
+            format!("{v} is outside {lo}..={hi}"),
+        ));
+    }
+    Ok(())
+}
+
+fn validate(raw: RawLaunch, origin: &str, base: &Path) -> Result<LaunchPlan, ConfigError> {
+    let mut runtime = raw.runtime.clone();
+    if runtime.domain == "auto" {
+        runtime.domain = format!("run{}", std::process::id());
+    }
+    runtime.validate(origin)?;
+
+    check_range(origin, "site.lat_deg", raw.site.lat_deg, -90.0, 90.0)?;
+    check_range(origin, "site.lon_deg", raw.site.lon_deg, -180.0, 360.0)?;
+    check_range(
+        origin,
+        "site.height_m",
+        raw.site.height_m,
+        -1000.0,
+        100_000.0,
+    )?;
+
+    let resolve = |p: &Path| {
+        if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            base.join(p)
+        }
+    };
+    let s = &raw.source;
+    let source = match s.kind.as_str() {
+        "sim" => {
+            if !["navigation", "tactical", "consumer", "perfect"].contains(&s.grade.as_str()) {
+                return Err(ConfigError::invalid(
+                    origin,
+                    "source.grade",
+                    format!(
+                        "unknown grade {:?}: use navigation, tactical, consumer or perfect",
+                        s.grade
+                    ),
+                ));
+            }
+            check_range(origin, "source.duration_s", s.duration_s, 1.0, 86_400.0)?;
+            check_range(origin, "source.rate_hz", s.rate_hz, 50.0, 2000.0)?;
+            check_range(
+                origin,
+                "source.attitude_deg[0]",
+                s.attitude_deg[0],
+                -180.0,
+                180.0,
+            )?;
+            check_range(
+                origin,
+                "source.attitude_deg[1]",
+                s.attitude_deg[1],
+                -90.0,
+                90.0,
+            )?;
+            check_range(
+                origin,
+                "source.attitude_deg[2]",
+                s.attitude_deg[2],
+                -360.0,
+                360.0,
+            )?;
+            SourcePlan::Sim {
+                grade: s.grade.clone(),
+                duration_s: s.duration_s,
+                rate_hz: s.rate_hz,
+                attitude_deg: s.attitude_deg,
+                seed: s.seed,
+            }
+        }
+        "replay" => {
+            let path = s.path.as_ref().ok_or_else(|| {
+                ConfigError::invalid(origin, "source.path", "a replay needs the recording's path")
+            })?;
+            if let Some(f) = &s.format
+                && !["csv", "psins", "kfgins"].contains(&f.as_str())
+            {
+                return Err(ConfigError::invalid(
+                    origin,
+                    "source.format",
+                    format!("unknown format {f:?}: use csv, psins or kfgins"),
+                ));
+            }
+            let path = resolve(path);
+            if !path.is_file() {
+                return Err(ConfigError::invalid(
+                    origin,
+                    "source.path",
+                    format!("{} does not exist or is not a file", path.display()),
+                ));
+            }
+            SourcePlan::Replay {
+                path,
+                format: s.format.clone(),
+            }
+        }
+        other => {
+            return Err(ConfigError::invalid(
+                origin,
+                "source.kind",
+                format!("unknown source kind {other:?}: use \"sim\" or \"replay\""),
+            ));
+        }
+    };
+    let speed = match (s.speed, s.realtime) {
+        (Some(f), _) => {
+            check_range(origin, "source.speed", f, 1e-3, 1e4)?;
+            Some(f)
+        }
+        (None, true) => Some(1.0),
+        (None, false) => None,
+    };
+    let baro = match &s.baro {
+        Some(b) => {
+            let b = resolve(b);
+            if !b.is_file() {
+                return Err(ConfigError::invalid(
+                    origin,
+                    "source.baro",
+                    format!("{} does not exist or is not a file", b.display()),
+                ));
+            }
+            Some(b)
+        }
+        None => None,
+    };
+
+    let mp = &raw.mode_plan;
+    check_range(
+        origin,
+        "mode_plan.checkpoint_s",
+        mp.checkpoint_s,
+        0.01,
+        60.0,
+    )?;
+    let phase = |key: &str, p: RawPhase| -> Result<PhaseLimits, ConfigError> {
+        check_range(
+            origin,
+            &format!("mode_plan.{key}.min_s"),
+            p.min_s,
+            0.0,
+            86_400.0,
+        )?;
+        check_range(
+            origin,
+            &format!("mode_plan.{key}.max_s"),
+            p.max_s,
+            0.0,
+            86_400.0,
+        )?;
+        if p.max_s < p.min_s {
+            return Err(ConfigError::invalid(
+                origin,
+                &format!("mode_plan.{key}.max_s"),
+                format!("{} is less than min_s ({})", p.max_s, p.min_s),
+            ));
+        }
+        Ok(PhaseLimits {
+            min_s: p.min_s,
+            max_s: p.max_s,
+        })
+    };
+    let restart_on_motion = match mp.on_motion.as_str() {
+        "restart" => true,
+        "fault" => false,
+        o => {
+            return Err(ConfigError::invalid(
+                origin,
+                "mode_plan.on_motion",
+                format!("unknown action {o:?}: use \"restart\" or \"fault\""),
+            ));
+        }
+    };
+    let fault_on_timeout = match mp.on_timeout.as_str() {
+        "continue" => false,
+        "fault" => true,
+        o => {
+            return Err(ConfigError::invalid(
+                origin,
+                "mode_plan.on_timeout",
+                format!("unknown action {o:?}: use \"continue\" or \"fault\""),
+            ));
+        }
+    };
+    let mode_plan = ModePlan {
+        checkpoint_s: mp.checkpoint_s,
+        coarse: phase("coarse_leveling", mp.coarse_leveling)?,
+        fine: phase("fine_leveling", mp.fine_leveling)?,
+        gyrocompass: phase("gyrocompassing", mp.gyrocompassing)?,
+        restart_on_motion,
+        fault_on_timeout,
+        imu_stopped_ms: mp.imu_stopped_ms,
+    };
+
+    let mut stages = BTreeMap::new();
+    for name in raw.stages.keys() {
+        if !STAGES.contains(&name.as_str()) {
+            return Err(ConfigError::invalid(
+                origin,
+                &format!("stages.{name}"),
+                format!("unknown stage; the stages are {}", STAGES.join(", ")),
+            ));
+        }
+    }
+    for name in STAGES {
+        let st = raw.stages.get(name).ok_or_else(|| {
+            ConfigError::invalid(
+                origin,
+                &format!("stages.{name}"),
+                "missing: every stage needs its table with `exe`",
+            )
+        })?;
+        let key = |k: &str| format!("stages.{name}.{k}");
+        let exe = resolve_exe(&st.exe, base).ok_or_else(|| {
+            ConfigError::invalid(
+                origin,
+                &key("exe"),
+                format!(
+                    "{:?} not found (looked next to ins, relative to the launch file, and in PATH)",
+                    st.exe
+                ),
+            )
+        })?;
+        let restart = match st.restart.policy.as_str() {
+            "never" => RestartPolicy::Never,
+            "on-failure" => RestartPolicy::OnFailure,
+            "always" => RestartPolicy::Always,
+            o => {
+                return Err(ConfigError::invalid(
+                    origin,
+                    &key("restart.policy"),
+                    format!("unknown policy {o:?}: use never, on-failure or always"),
+                ));
+            }
+        };
+        check_range(
+            origin,
+            &key("restart.window_s"),
+            st.restart.window_s,
+            0.1,
+            86_400.0,
+        )?;
+        if st.restart.max > 100 {
+            return Err(ConfigError::invalid(
+                origin,
+                &key("restart.max"),
+                format!("{} is more than 100", st.restart.max),
+            ));
+        }
+        stages.insert(
+            name.to_string(),
+            StagePlan {
+                name: name.to_string(),
+                exe,
+                args: st.args.clone(),
+                restart,
+                max_restarts: st.restart.max,
+                window_s: st.restart.window_s,
+                backoff_ms: st.restart.backoff_ms,
+            },
+        );
+    }
+
+    Ok(LaunchPlan {
+        origin: origin.to_string(),
+        runtime,
+        site: (raw.site.lat_deg, raw.site.lon_deg, raw.site.height_m),
+        source,
+        speed,
+        baro,
+        mode_plan,
+        stages,
+        output_dir: raw.output.dir.map(|d| resolve(&d)),
+    })
+}
+
+/// Finds an executable: a path (absolute or relative to the launch file), else a name next to
+/// the running `ins`, else in `PATH`.
+pub fn resolve_exe(exe: &str, base: &Path) -> Option<PathBuf> {
+    let is_file = |p: &Path| p.is_file();
+    if exe.contains('/') {
+        let p = Path::new(exe);
+        let p = if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            base.join(p)
+        };
+        return is_file(&p).then_some(p);
+    }
+    if let Ok(me) = std::env::current_exe()
+        && let Some(dir) = me.parent()
+    {
+        let p = dir.join(exe);
+        if is_file(&p) {
+            return Some(p);
+        }
+    }
+    std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|d| d.join(exe))
+            .find(|p| is_file(p))
+    })
+}

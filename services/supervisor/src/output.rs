@@ -1,0 +1,185 @@
+//! `solution.csv`: one row every 0.1 s of sample time, plus the last sample.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+/// Header line of `solution.csv` (a contract users and tests depend on).
+pub const SOLUTION_HEADER: &str =
+    "t,lat_deg,lon_deg,h_m,ve,vn,vu,roll_deg,pitch_deg,heading_deg,mode";
+
+/// Row spacing in sample time [ns].
+pub const ROW_SPACING_NS: i64 = 100_000_000;
+
+/// One row.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Row {
+    /// IMU sample sequence number.
+    pub imu_seq: u64,
+    /// IMU sample time [ns].
+    pub t_ns: i64,
+    /// Latitude, longitude [deg].
+    pub lat_deg: f64,
+    /// Longitude [deg].
+    pub lon_deg: f64,
+    /// Height [m].
+    pub h_m: f64,
+    /// Velocity East, North, Up [m/s].
+    pub vel: [f64; 3],
+    /// Roll, pitch, heading [deg] (heading 0..360).
+    pub rpy_deg: [f64; 3],
+    /// Mode name.
+    pub mode: &'static str,
+}
+
+impl Row {
+    fn format(&self) -> String {
+        let mut heading = self.rpy_deg[2].rem_euclid(360.0);
+        if heading >= 360.0 - 5e-7 {
+            heading = 0.0;
+        }
+        format!(
+            "{:.6},{:.9},{:.9},{:.4},{:.4},{:.4},{:.4},{:.6},{:.6},{:.6},{}",
+            self.t_ns as f64 * 1e-9,
+            self.lat_deg,
+            self.lon_deg,
+            self.h_m,
+            self.vel[0],
+            self.vel[1],
+            self.vel[2],
+            self.rpy_deg[0],
+            self.rpy_deg[1],
+            heading,
+            self.mode
+        )
+    }
+}
+
+/// Decimates rows onto the 0.1 s grid of sample time and keeps the last one for the end.
+pub struct SolutionWriter {
+    out: Option<BufWriter<File>>,
+    next_row_ns: Option<i64>,
+    last: Option<Row>,
+    last_written: Option<u64>,
+    rows: u64,
+}
+
+impl SolutionWriter {
+    /// Writes to `path` (None: counts rows only).
+    pub fn create(path: Option<&Path>) -> std::io::Result<Self> {
+        let out = match path {
+            Some(p) => {
+                let mut w = BufWriter::new(File::create(p)?);
+                writeln!(w, "{SOLUTION_HEADER}")?;
+                Some(w)
+            }
+            None => None,
+        };
+        Ok(SolutionWriter {
+            out,
+            next_row_ns: None,
+            last: None,
+            last_written: None,
+            rows: 0,
+        })
+    }
+
+    /// Offers the row of one sample; it is written when its time reaches the next grid point.
+    pub fn push(&mut self, row: Row) -> std::io::Result<()> {
+        if self.last.is_some_and(|l| row.imu_seq <= l.imu_seq) {
+            // A restarted stage may repeat samples; rows stay strictly increasing.
+            return Ok(());
+        }
+        self.last = Some(row);
+        let due = match self.next_row_ns {
+            None => true,
+            Some(n) => row.t_ns >= n,
+        };
+        if due {
+            self.write(&row)?;
+            let base = self.next_row_ns.unwrap_or(row.t_ns);
+            let mut next = base;
+            while next <= row.t_ns {
+                next += ROW_SPACING_NS;
+            }
+            self.next_row_ns = Some(next);
+        }
+        Ok(())
+    }
+
+    fn write(&mut self, row: &Row) -> std::io::Result<()> {
+        if let Some(w) = &mut self.out {
+            writeln!(w, "{}", row.format())?;
+        }
+        self.last_written = Some(row.imu_seq);
+        self.rows += 1;
+        Ok(())
+    }
+
+    /// Rows written so far.
+    pub fn rows(&self) -> u64 {
+        self.rows
+    }
+
+    /// Writes the last sample's row if it is not on the grid, and flushes.
+    pub fn finish(&mut self) -> std::io::Result<()> {
+        if let Some(last) = self.last
+            && self.last_written != Some(last.imu_seq)
+        {
+            self.write(&last)?;
+        }
+        if let Some(w) = &mut self.out {
+            w.flush()?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(seq: u64, t_ns: i64) -> Row {
+        Row {
+            imu_seq: seq,
+            t_ns,
+            lat_deg: 1.0,
+            lon_deg: 2.0,
+            h_m: 3.0,
+            vel: [0.0; 3],
+            rpy_deg: [0.0, 0.0, 359.99999999],
+            mode: "navigate",
+        }
+    }
+
+    #[test]
+    fn one_row_per_tenth_of_a_second_plus_the_last() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.csv");
+        let mut w = SolutionWriter::create(Some(&path)).unwrap();
+        // 200 Hz for 1.005 s starting at t = 0.005 s: 201 samples.
+        for k in 1..=201u64 {
+            w.push(row(k, k as i64 * 5_000_000)).unwrap();
+        }
+        w.finish().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], SOLUTION_HEADER);
+        // Grid 0.005, 0.105, …, 0.905 s (10 rows) + last sample at 1.005 s.
+        assert_eq!(lines.len(), 1 + 10 + 1);
+        assert!(lines[1].starts_with("0.005000,1.000000000,2.000000000,3.0000,"));
+        assert!(lines[2].starts_with("0.105000,"));
+        assert!(lines.last().unwrap().starts_with("1.005000,"));
+        assert!(lines[1].ends_with(",0.000000,navigate"), "{}", lines[1]);
+    }
+
+    #[test]
+    fn repeated_samples_are_not_written_twice() {
+        let mut w = SolutionWriter::create(None).unwrap();
+        w.push(row(1, 0)).unwrap();
+        w.push(row(1, 0)).unwrap();
+        w.push(row(2, 200_000_000)).unwrap();
+        w.finish().unwrap();
+        assert_eq!(w.rows(), 2);
+    }
+}

@@ -1,0 +1,433 @@
+//! The running system: the real `ins` and stage binaries over real shared memory.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+use ins_system_tests::{DomainGuard, Proc, unique_domain};
+
+const INS: &str = env!("CARGO_BIN_EXE_ins");
+const LONG: Duration = Duration::from_secs(300);
+const STAGE_BINARIES: [&str; 6] = [
+    "ins-driver",
+    "ins-calibration",
+    "ins-alignment",
+    "ins-attitude",
+    "ins-navigation",
+    "ins-health",
+];
+
+fn bin_dir() -> PathBuf {
+    let dir = Path::new(INS).parent().unwrap().to_path_buf();
+    for b in STAGE_BINARIES {
+        assert!(
+            dir.join(b).is_file(),
+            "{b} is not built in {}: run the tests with `cargo test --release --workspace`",
+            dir.display()
+        );
+    }
+    dir
+}
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../driver/tests/fixtures")
+        .join(name)
+}
+
+/// Fast mode plan and a short simulated run for tests.
+const FAST: &[&str] = &[
+    "--set",
+    "source.duration_s=75",
+    "--set",
+    "source.rate_hz=100",
+    "--set",
+    "mode_plan.coarse_leveling.min_s=2",
+    "--set",
+    "mode_plan.coarse_leveling.max_s=5",
+    "--set",
+    "mode_plan.fine_leveling.min_s=10",
+    "--set",
+    "mode_plan.fine_leveling.max_s=20",
+    "--set",
+    "mode_plan.gyrocompassing.min_s=30",
+    "--set",
+    "mode_plan.gyrocompassing.max_s=45",
+];
+
+/// `ins` with the domain set; the process is killed and reaped on drop.
+fn ins(domain: &ins_runtime::Domain, args: &[&str]) -> Command {
+    let _ = bin_dir();
+    let mut cmd = Command::new(INS);
+    cmd.args(args)
+        .arg("--set")
+        .arg(format!("runtime.domain=\"{}\"", domain.as_str()));
+    cmd
+}
+
+/// Processes still running whose command line names the domain.
+fn orphans(domain: &ins_runtime::Domain) -> Vec<String> {
+    let mut found = Vec::new();
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return found;
+    };
+    for e in entries.flatten() {
+        let Ok(cmdline) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = cmdline
+            .split(|b| *b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        if args.iter().any(|a| a == domain.as_str()) && !args[0].ends_with("/ins") {
+            // Zombies have an empty cmdline; a listed process is alive.
+            found.push(args.join(" "));
+        }
+    }
+    found
+}
+
+fn assert_clean(domain: &ins_runtime::Domain) {
+    let left = orphans(domain);
+    assert!(left.is_empty(), "orphan processes: {left:?}");
+    let shm: Vec<_> = ins_runtime::cleanup::leftover_files(domain)
+        .into_iter()
+        .filter(|p| p.starts_with("/dev/shm"))
+        .filter(|p| !p.to_string_lossy().ends_with(".global_mgmt"))
+        .collect();
+    assert!(shm.is_empty(), "stale shared memory: {shm:?}");
+}
+
+fn run_ok(domain: &ins_runtime::Domain, args: &[&str]) -> Vec<String> {
+    let mut p = Proc::spawn("ins", ins(domain, args));
+    let (status, lines) = p.wait_exit(LONG);
+    assert!(
+        status.success(),
+        "ins {args:?} failed ({status}); stdout: {lines:?}"
+    );
+    lines
+}
+
+fn read_csv(path: &Path) -> Vec<Vec<String>> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect()
+}
+
+#[test]
+fn full_mode_sequence_on_simulated_data() {
+    let domain = unique_domain("sequence");
+    let _g = DomainGuard(domain.clone());
+    let out = tempfile::tempdir().unwrap();
+    let out_s = out.path().display().to_string();
+    let mut args = FAST.to_vec();
+    args.splice(0..0, ["run", "--out", &out_s]);
+    run_ok(&domain, &args);
+    let rows = read_csv(&out.path().join("solution.csv"));
+    let modes: Vec<&str> = rows.iter().map(|r| r[10].as_str()).collect();
+    // The modes appear in order, each at least once, never going back.
+    let order = [
+        "coarse_leveling",
+        "fine_leveling",
+        "gyrocompassing",
+        "navigate",
+    ];
+    let mut at = 0;
+    for m in &modes {
+        let i = order.iter().position(|o| o == m).expect("known mode");
+        assert!(i >= at, "mode went back: {modes:?}");
+        at = i;
+    }
+    assert_eq!(at, 3, "never reached navigate");
+    for o in order {
+        assert!(modes.contains(&o), "{o} missing");
+    }
+    // One row per 0.1 s of sample time plus the last sample: 75 s at 100 Hz.
+    assert!((rows.len() as i64 - 751).abs() <= 1, "{} rows", rows.len());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["transitions"].as_array().unwrap().len(), 3);
+    assert_eq!(summary["samples"]["read"], 7500);
+    assert_eq!(summary["samples"]["dropped"], 0);
+    // Stationary: the navigation drifts at most metres in 30 s with navigation-grade sensors
+    // (Schuler: δa/g tilt gives ≤ ½ δa t² ≈ 0.2 m; the heading error adds less).
+    let drift = summary["navigation_vs_truth"]["horizontal_m"]
+        .as_f64()
+        .unwrap();
+    assert!(drift < 5.0, "drift {drift} m");
+    assert_clean(&domain);
+}
+
+#[test]
+fn csv_fixture_replays_to_solution_csv() {
+    let domain = unique_domain("csvreplay");
+    let _g = DomainGuard(domain.clone());
+    let out = tempfile::tempdir().unwrap();
+    let out_s = out.path().display().to_string();
+    let imu = fixture("static.csv").display().to_string();
+    // The fixture: stationary at 45°, 10°, 100 m; roll 2°, pitch −1°, heading 30°; 100 Hz,
+    // 300 samples, error-free.
+    run_ok(
+        &domain,
+        &[
+            "run",
+            "--imu",
+            &imu,
+            "--lat",
+            "45",
+            "--lon",
+            "10",
+            "--height",
+            "100",
+            "--initial-attitude",
+            "2,-1,30",
+            "--out",
+            &out_s,
+        ],
+    );
+    let text = std::fs::read_to_string(out.path().join("solution.csv")).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "t,lat_deg,lon_deg,h_m,ve,vn,vu,roll_deg,pitch_deg,heading_deg,mode"
+    );
+    let rows = read_csv(&out.path().join("solution.csv"));
+    // 3 s of samples: a row each 0.1 s (30) plus the last sample.
+    assert_eq!(rows.len(), 31);
+    for r in &rows {
+        assert_eq!(r[10], "navigate");
+        let lat: f64 = r[1].parse().unwrap();
+        let lon: f64 = r[2].parse().unwrap();
+        // Error-free stationary data: within a millimetre of the site (1e-8° ≈ 1 mm).
+        assert!(
+            (lat - 45.0).abs() < 1e-8 && (lon - 10.0).abs() < 1e-8,
+            "{r:?}"
+        );
+        let heading: f64 = r[9].parse().unwrap();
+        assert!((heading - 30.0).abs() < 1e-5, "{r:?}");
+        assert_eq!(r[1].split('.').nth(1).unwrap().len(), 9);
+        assert_eq!(r[9].split('.').nth(1).unwrap().len(), 6);
+        assert_eq!(r[3].split('.').nth(1).unwrap().len(), 4);
+    }
+    assert_clean(&domain);
+}
+
+#[test]
+fn replay_speed_does_not_change_the_solution() {
+    let imu = fixture("static.csv").display().to_string();
+    let mut outputs = Vec::new();
+    for speed in [None, Some("4")] {
+        let domain = unique_domain("speed");
+        let _g = DomainGuard(domain.clone());
+        let out = tempfile::tempdir().unwrap();
+        let out_s = out.path().display().to_string();
+        let mut args = vec![
+            "run",
+            "--imu",
+            &imu,
+            "--lat",
+            "45",
+            "--lon",
+            "10",
+            "--height",
+            "100",
+            "--out",
+            &out_s,
+            "--set",
+            "mode_plan.coarse_leveling.min_s=0.5",
+            "--set",
+            "mode_plan.coarse_leveling.max_s=1",
+            "--set",
+            "mode_plan.fine_leveling.min_s=1",
+            "--set",
+            "mode_plan.fine_leveling.max_s=1",
+            "--set",
+            "mode_plan.gyrocompassing.min_s=0.5",
+            "--set",
+            "mode_plan.gyrocompassing.max_s=0.5",
+            "--set",
+            "mode_plan.checkpoint_s=0.5",
+        ];
+        let s;
+        if let Some(sp) = speed {
+            s = format!("source.speed={sp}");
+            args.extend(["--set", &s]);
+        }
+        run_ok(&domain, &args);
+        outputs.push(std::fs::read(out.path().join("solution.csv")).unwrap());
+        assert_clean(&domain);
+    }
+    assert!(outputs[0].len() > 100);
+    assert!(
+        outputs[0] == outputs[1],
+        "solution.csv differs between replay speeds"
+    );
+}
+
+#[test]
+fn a_stage_is_swapped_through_the_launch_file() {
+    let domain = unique_domain("swap");
+    let _g = DomainGuard(domain.clone());
+    let dir = tempfile::tempdir().unwrap();
+    // Another implementation of the calibration stage: a wrapper that leaves a mark, then
+    // runs the real one with the same contract.
+    let marker = dir.path().join("swapped-calibration-ran");
+    let wrapper = dir.path().join("my-calibration");
+    std::fs::write(
+        &wrapper,
+        format!(
+            "#!/bin/sh\necho \"$@\" > '{}'\nexec '{}' \"$@\"\n",
+            marker.display(),
+            bin_dir().join("ins-calibration").display()
+        ),
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&wrapper, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let imu = fixture("static.csv").display().to_string();
+    let exe = format!("stages.calibration.exe=\"{}\"", wrapper.display());
+    run_ok(
+        &domain,
+        &[
+            "run",
+            "--imu",
+            &imu,
+            "--lat",
+            "45",
+            "--lon",
+            "10",
+            "--initial-attitude",
+            "2,-1,30",
+            "--set",
+            &exe,
+        ],
+    );
+    let args = std::fs::read_to_string(&marker).expect("the swapped executable ran");
+    assert!(args.contains("--instance calibration"), "{args}");
+    assert_clean(&domain);
+}
+
+#[test]
+fn a_stage_killed_during_navigation_is_restarted_and_the_run_completes() {
+    let domain = unique_domain("restart");
+    let _g = DomainGuard(domain.clone());
+    let out = tempfile::tempdir().unwrap();
+    let out_s = out.path().display().to_string();
+    // Real-time pace so the run lasts long enough to kill a stage in the middle.
+    let mut p = Proc::spawn(
+        "ins",
+        ins(
+            &domain,
+            &[
+                "run",
+                "--out",
+                &out_s,
+                "--initial-attitude",
+                "1.5,-2,37",
+                "--set",
+                "source.duration_s=8",
+                "--set",
+                "source.rate_hz=100",
+                "--set",
+                "source.realtime=true",
+                "--set",
+                "runtime.stale_after_ms=5000",
+            ],
+        ),
+    );
+    // Wait until the navigation stage runs, then SIGKILL it.
+    let nav_pid = wait_for_stage(&domain, "navigation", Duration::from_secs(30));
+    std::thread::sleep(Duration::from_millis(1500)); // let it navigate a while (paced run)
+    // SAFETY: kill(2) on a pid we just read from /proc for this test's domain.
+    unsafe {
+        libc::kill(nav_pid as i32, libc::SIGKILL);
+    }
+    let (status, lines) = p.wait_exit(LONG);
+    assert!(
+        status.success(),
+        "ins failed after the kill ({status}): {lines:?}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("summary.json")).unwrap())
+            .unwrap();
+    assert!(
+        summary["stages"]["navigation"]["restarts"]
+            .as_u64()
+            .unwrap()
+            >= 1,
+        "{summary}"
+    );
+    let rows = read_csv(&out.path().join("solution.csv"));
+    let last_t: f64 = rows.last().unwrap()[0].parse().unwrap();
+    assert!(last_t > 7.9, "run did not complete: last row at {last_t} s");
+    assert_clean(&domain);
+}
+
+fn wait_for_stage(domain: &ins_runtime::Domain, stage: &str, timeout: Duration) -> u32 {
+    let deadline = std::time::Instant::now() + timeout;
+    loop {
+        for e in std::fs::read_dir("/proc").unwrap().flatten() {
+            let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+                continue;
+            };
+            let Ok(cmdline) = std::fs::read(e.path().join("cmdline")) else {
+                continue;
+            };
+            let args: Vec<String> = cmdline
+                .split(|b| *b == 0)
+                .map(|a| String::from_utf8_lossy(a).into_owned())
+                .collect();
+            if args
+                .first()
+                .is_some_and(|a| a.ends_with(&format!("ins-{stage}")))
+                && args.iter().any(|a| a == domain.as_str())
+            {
+                return pid;
+            }
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "ins-{stage} never started"
+        );
+        // Bounded poll of /proc for the stage to appear.
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn bad_launch_files_are_rejected_with_the_key_named() {
+    let _ = bin_dir();
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/launch");
+    let mut checked = 0;
+    for e in std::fs::read_dir(&dir).unwrap().flatten() {
+        let path = e.path();
+        let name = path.file_name().unwrap().to_string_lossy().to_string();
+        let out = Command::new(INS).arg("check").arg(&path).output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        if name.starts_with("valid-") {
+            assert!(out.status.success(), "{name}: {stderr}");
+        } else if name.starts_with("invalid-") {
+            let text = std::fs::read_to_string(&path).unwrap();
+            let expected = text
+                .lines()
+                .next()
+                .and_then(|l| l.strip_prefix("# error: "))
+                .expect("invalid fixtures start with '# error: <expected text>'");
+            assert_eq!(out.status.code(), Some(1), "{name} was accepted");
+            assert!(
+                stderr.contains(expected),
+                "{name}: expected {expected:?} in {stderr:?}"
+            );
+            assert!(
+                stderr.contains(&name),
+                "{name}: the file is not named: {stderr}"
+            );
+        }
+        checked += 1;
+    }
+    assert!(checked >= 10);
+}
