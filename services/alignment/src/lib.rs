@@ -29,6 +29,8 @@ mod common;
 mod detector;
 
 mod loops;
+pub mod process;
+pub mod sequencer;
 
 use std::fmt;
 
@@ -294,6 +296,9 @@ pub trait FineAligner: Send {
     /// Current phase.
     fn phase(&self) -> Phase;
 }
+
+/// The names [`aligner_by_name`] knows.
+pub const ALIGNER_NAMES: &[&str] = &["loop"];
 
 /// Unknown aligner name.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

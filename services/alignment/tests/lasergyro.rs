@@ -16,6 +16,25 @@ fn read() -> Vec<ImuRecord> {
 }
 
 #[test]
+fn averaging_the_first_minute_is_several_degrees_off() {
+    let data = read();
+    // 100 Hz: the first minute is 6000 samples.
+    let minute = &data[..6000];
+    assert!((minute[5999].t() - minute[0].t() - 59.99).abs() < 0.02);
+    let naive = naive_average_attitude(minute.iter()).unwrap();
+    let err = wrap_pi(naive.heading - 90.6_f64.to_radians()).to_degrees();
+    // One minute of Earth rate at this latitude is U cos φ · 60 s ≈ 0.0036° of horizontal
+    // rotation: a rocking that does not cancel to a few thousandths of a degree over the
+    // minute turns the averaged horizontal rate, hence the heading, by degrees. The
+    // reference is 90.6° ± 0.3°; "several degrees" is taken as more than ten times that.
+    println!(
+        "first-minute naive heading {:.3}° (error {err:.3}°)",
+        naive.heading.to_degrees()
+    );
+    assert!(err.abs() > 3.0, "naive first minute gives {err}° error");
+}
+
+#[test]
 fn default_alignment_finds_the_reference_heading_and_averaging_does_not() {
     let data = read();
     // Site from the README (the header's heading is not used).

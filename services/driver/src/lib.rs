@@ -13,6 +13,8 @@
 //! - [`source`]: [`Source`], replay or simulation behind one `next_sample()`.
 //! - [`pacer`]: [`Pacer`], real-time or speed-factor pacing on sample time.
 //! - [`error`]: [`ReplayError`] with `file:line: problem` messages and exit statuses.
+//! - [`baro`]: the height aiding CSV reader.
+//! - [`process`]: the `ins-driver` process (command line, publishing, end of stream).
 //!
 //! The process (IPC, back-pressure, progress display) is a thin loop over [`Source`]: see the
 //! example in [`source`].
@@ -53,8 +55,10 @@
 //! }
 //! ```
 
+pub mod baro;
 pub mod error;
 pub mod pacer;
+pub mod process;
 pub mod record;
 pub mod replay;
 pub mod sensor;

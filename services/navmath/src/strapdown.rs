@@ -26,8 +26,9 @@
 //! cancels the channel's instability). Without fresh aiding the height is *held* at the last
 //! aided (or initial) value with zero vertical velocity and [`HeightMode::Held`] is reported.
 
-use crate::earth::{EARTH_RATE, Ellipsoid, GravityModel, c_ne};
-use crate::rotation::{Euler, rotation_vector_to_quat, skew, wrap_pi};
+use crate::earth::{Ellipsoid, GravityModel};
+use crate::halves::{AttitudeState, AttitudeUpdate, NavigationState, NavigationUpdate};
+use crate::rotation::{Euler, wrap_pi};
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 
 /// Which navigation frame the mechanization integrates in.
@@ -209,6 +210,16 @@ pub enum StepError {
         /// The interval given.
         dt: f64,
     },
+    /// The frame rate ω_in^n given to the attitude half is NaN or infinite.
+    #[error(
+        "non-finite frame rate {omega:?} rad/s at t = {t} s; sample skipped, check the navigation feedback"
+    )]
+    NonFiniteFrameRate {
+        /// Solution time [s].
+        t: f64,
+        /// The rate given.
+        omega: [f64; 3],
+    },
     /// The local-level frame reached a pole (tan φ singularity).
     #[error(
         "local-level (ENU) mechanization reached latitude {lat_deg}° at t = {t} s; use WanderAzimuth"
@@ -242,81 +253,87 @@ pub struct Strapdown {
 }
 
 /// Below this cos φ the local-level frame is refused (tan φ > 1e9).
-const LOCAL_LEVEL_MIN_COS_LAT: f64 = 1e-9;
+pub(crate) const LOCAL_LEVEL_MIN_COS_LAT: f64 = 1e-9;
 
-fn quat_to_array(q: &UnitQuaternion<f64>) -> [f64; 4] {
+pub(crate) fn quat_to_array(q: &UnitQuaternion<f64>) -> [f64; 4] {
     [q.w, q.i, q.j, q.k]
 }
 
-fn quat_from_array(a: &[f64; 4]) -> UnitQuaternion<f64> {
+pub(crate) fn quat_from_array(a: &[f64; 4]) -> UnitQuaternion<f64> {
     UnitQuaternion::new_unchecked(Quaternion::new(a[0], a[1], a[2], a[3]))
 }
 
-fn rz(a: f64) -> UnitQuaternion<f64> {
+pub(crate) fn rz(a: f64) -> UnitQuaternion<f64> {
     UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a)
 }
 
 impl Strapdown {
     /// Starts the mechanization from an initial solution.
     pub fn new(config: StrapdownConfig, init: &InitialState) -> Result<Self, InitError> {
-        for (field, v) in [
-            ("t", init.t),
-            ("lat", init.lat),
-            ("lon", init.lon),
-            ("h", init.h),
-            ("v_enu", init.v_enu.norm()),
-            ("q_bn", init.q_bn.w),
-            ("wander_angle", init.wander_angle),
-        ] {
-            if !v.is_finite() {
-                return Err(InitError::NonFinite { field });
-            }
+        let nav = NavigationUpdate::new(config, init)?;
+        let q_bn = NavigationUpdate::initial_attitude(&config, init);
+        let att = AttitudeUpdate::new(config.coning, init.t, &q_bn);
+        Ok(Self {
+            config,
+            state: Self::join(att.state(), nav.state()),
+        })
+    }
+
+    /// The state of the two halves joined.
+    fn join(a: &AttitudeState, n: &NavigationState) -> NavState {
+        NavState {
+            t: n.t,
+            q_en: n.q_en,
+            q_bn: a.q_bn,
+            v_n: n.v_n,
+            h: n.h,
+            prev_dtheta: a.prev_dtheta,
+            prev_dv: a.prev_dv,
+            prev_dv_n: n.prev_dv_n,
+            prev2_dtheta: a.prev2_dtheta,
+            prev2_dv: a.prev2_dv,
+            n_prev: a.n_prev,
+            vert_accel_corr: n.vert_accel_corr,
+            h_aid: n.h_aid,
+            t_aid: n.t_aid,
+            h_hold: n.h_hold,
+            height_held: n.height_held,
         }
-        for (field, value) in [
-            ("baro_time_constant_s", config.baro_time_constant_s),
-            ("aiding_timeout_s", config.aiding_timeout_s),
-        ] {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(InitError::BadConfig { field, value });
-            }
+    }
+
+    /// The attitude half of the state.
+    pub fn attitude_state(&self) -> AttitudeState {
+        let s = &self.state;
+        AttitudeState {
+            t: s.t,
+            q_bn: s.q_bn,
+            prev_dtheta: s.prev_dtheta,
+            prev_dv: s.prev_dv,
+            prev2_dtheta: s.prev2_dtheta,
+            prev2_dv: s.prev2_dv,
+            n_prev: s.n_prev,
         }
-        let eps = match config.mechanization {
-            Mechanization::LocalLevel => {
-                if init.lat.cos() < LOCAL_LEVEL_MIN_COS_LAT {
-                    return Err(InitError::PoleInLocalLevel {
-                        lat_deg: init.lat.to_degrees(),
-                    });
-                }
-                0.0
-            }
-            Mechanization::WanderAzimuth => init.wander_angle,
-        };
-        // C_e^w = Rz(ε)ᵀ C_e^n: the wander axes are ENU turned counterclockwise by ε.
-        let c_en = c_ne(init.lat, init.lon).transpose();
-        let q_en_enu = UnitQuaternion::from_matrix(&c_en);
-        let r = rz(-eps);
-        let q_en = r * q_en_enu;
-        let q_bn = r * init.q_bn;
-        let v_n = r * init.v_enu;
-        let state = NavState {
-            t: init.t,
-            q_en: quat_to_array(&q_en),
-            q_bn: quat_to_array(&q_bn),
-            v_n: v_n.into(),
-            h: init.h,
-            prev_dtheta: [0.0; 3],
-            prev_dv: [0.0; 3],
-            prev_dv_n: [0.0; 3],
-            prev2_dtheta: [0.0; 3],
-            prev2_dv: [0.0; 3],
-            n_prev: 0.0,
-            vert_accel_corr: 0.0,
-            h_aid: init.h,
-            t_aid: f64::NEG_INFINITY,
-            h_hold: init.h,
-            height_held: 1.0,
-        };
-        Ok(Self { config, state })
+    }
+
+    /// The navigation half of the state.
+    pub fn navigation_state(&self) -> NavigationState {
+        let s = &self.state;
+        NavigationState {
+            t: s.t,
+            q_en: s.q_en,
+            v_n: s.v_n,
+            h: s.h,
+            prev_dv_n: s.prev_dv_n,
+            vert_accel_corr: s.vert_accel_corr,
+            h_aid: s.h_aid,
+            t_aid: s.t_aid,
+            h_hold: s.h_hold,
+            height_held: s.height_held,
+        }
+    }
+
+    fn navigation(&self) -> NavigationUpdate {
+        NavigationUpdate::from_state(self.config, self.navigation_state())
     }
 
     /// Resumes from a saved state (bit-exact continuation with the same config).
@@ -337,45 +354,24 @@ impl Strapdown {
     /// Feeds an external (barometric) height [m] valid at the current solution time; it damps
     /// the vertical channel for the next steps until it is older than the aiding timeout.
     pub fn aid_height(&mut self, h: f64) -> Result<(), AidingError> {
-        if !h.is_finite() {
-            return Err(AidingError::NonFiniteHeight { t: self.state.t, h });
-        }
-        self.state.h_aid = h;
-        self.state.t_aid = self.state.t;
+        let mut nav = self.navigation();
+        nav.aid_height(h)?;
+        self.state = Self::join(&self.attitude_state(), nav.state());
         Ok(())
     }
 
     /// Transport rate ρ^n of the navigation frame for velocity `v` at height `h`
     /// (see the module docs for the wander-frame curvature matrix).
+    #[cfg(test)]
     fn frame_rate(&self, b: &Matrix3<f64>, h: f64, v: &Vector3<f64>) -> Vector3<f64> {
-        let ell = &self.config.ellipsoid;
-        let (b13, b23, s) = (b[(0, 2)], b[(1, 2)], b[(2, 2)]);
-        let e2 = ell.e2();
-        let w2 = 1.0 - e2 * s * s;
-        let w = w2.sqrt();
-        let r_n = ell.a / w + h;
-        let r_m = ell.a * (1.0 - e2) / (w2 * w) + h;
-        let k = ell.a * e2 / (w2 * w * r_m * r_n);
-        // u × v with u = Up.
-        let (cx, cy) = (-v.y, v.x);
-        let rx = cx / r_n + k * (b23 * b23 * cx - b13 * b23 * cy);
-        let ry = cy / r_n + k * (-b13 * b23 * cx + b13 * b13 * cy);
-        let rzv = match self.config.mechanization {
-            Mechanization::WanderAzimuth => 0.0,
-            // ENU: ρ_U = v_E tan φ/(R_N + h) = ρ_N tan φ.
-            Mechanization::LocalLevel => ry * s / b13.hypot(b23),
-        };
-        Vector3::new(rx, ry, rzv)
-    }
-
-    fn gravity(&self, sin_lat: f64, h: f64) -> f64 {
-        self.config
-            .ellipsoid
-            .gravity(self.config.gravity, sin_lat.clamp(-1.0, 1.0).asin(), h)
+        self.navigation().transport_rate(b, h, v)
     }
 
     /// One mechanization step with the increments Δθ [rad] and Δv [m/s] over `dt` [s]
     /// (equal intervals assumed by the two-sample corrections). On error the state is unchanged.
+    ///
+    /// This is the composition of the two halves with zero lag: the attitude half gets the
+    /// navigation half's mid-interval frame rate ([`NavigationUpdate::frame_rate_mid`]).
     pub fn step(
         &mut self,
         dtheta: Vector3<f64>,
@@ -393,127 +389,13 @@ impl Strapdown {
         if !(dt.is_finite() && dt > 0.0) {
             return Err(StepError::InvalidInterval { t: st.t, dt });
         }
-        let q_en = quat_from_array(&st.q_en);
-        let b = q_en.to_rotation_matrix().into_inner();
-        if self.config.mechanization == Mechanization::LocalLevel
-            && b[(0, 2)].hypot(b[(1, 2)]) < LOCAL_LEVEL_MIN_COS_LAT
-        {
-            return Err(StepError::PoleInLocalLevel {
-                t: st.t,
-                lat_deg: b[(2, 2)].clamp(-1.0, 1.0).asin().to_degrees(),
-            });
-        }
-        let v = Vector3::from(st.v_n);
-        let (prev_dtheta, prev_dv) = if st.n_prev >= 1.0 {
-            (Vector3::from(st.prev_dtheta), Vector3::from(st.prev_dv))
-        } else {
-            // No history: treat the previous sample as equal to this one (zero correction).
-            (dtheta, dv)
-        };
-        let mut coning = self.config.coning;
-        if coning == ConingOrder::ThreeSample && st.n_prev < 2.0 {
-            // Not enough history yet for the three-sample form.
-            coning = ConingOrder::TwoSample;
-        }
-        let held = self.height_held_next(st.t + dt);
-
-        // Mid-interval extrapolation for the frame rates, Coriolis and gravity.
-        let v_mid = v + 0.5 * Vector3::from(st.prev_dv_n);
-        let h_mid = if held {
-            st.h
-        } else {
-            st.h + 0.5 * v_mid.z * dt
-        };
-        let w_ie = EARTH_RATE * Vector3::new(b[(0, 2)], b[(1, 2)], b[(2, 2)]);
-        let rho_mid = self.frame_rate(&b, h_mid, &v_mid);
-        let zeta = (w_ie + rho_mid) * dt;
-
-        // Attitude (ALGORITHMS.md "Attitude update").
-        let q_bn = quat_from_array(&st.q_bn);
-        let (phi, dv_sf_b) = match coning {
-            ConingOrder::ThreeSample => {
-                let (p2t, p2v) = (Vector3::from(st.prev2_dtheta), Vector3::from(st.prev2_dv));
-                let (c1, c2) = (7.0 / 60.0, -1.0 / 60.0);
-                let hist = c1 * prev_dtheta + c2 * p2t;
-                let hist_v = c1 * prev_dv + c2 * p2v;
-                (
-                    dtheta + hist.cross(&dtheta),
-                    dv + 0.5 * dtheta.cross(&dv) + hist.cross(&dv) + hist_v.cross(&dtheta),
-                )
-            }
-            ConingOrder::TwoSample => (
-                dtheta + prev_dtheta.cross(&dtheta) / 12.0,
-                dv + 0.5 * dtheta.cross(&dv)
-                    + (prev_dtheta.cross(&dv) + prev_dv.cross(&dtheta)) / 12.0,
-            ),
-            ConingOrder::FirstOrder => (dtheta, dv + 0.5 * dtheta.cross(&dv)),
-        };
-        let q_bn_new = UnitQuaternion::new_normalize(
-            (rotation_vector_to_quat(&-zeta) * q_bn * rotation_vector_to_quat(&phi)).into_inner(),
-        );
-
-        // Velocity.
-        let dv_sf_n = (Matrix3::identity() - 0.5 * skew(&zeta)) * (q_bn * dv_sf_b);
-        let g = self.gravity(b[(2, 2)], h_mid);
-        let coriolis = (2.0 * w_ie + rho_mid).cross(&v_mid);
-        let mut dv_n = dv_sf_n + (Vector3::new(0.0, 0.0, -g) - coriolis) * dt;
-        let mut s = st;
-        let dh_err = st.h - st.h_aid;
-        let (k1, k2, k3) = self.loop_gains(g, b[(2, 2)]);
-        if held {
-            // Height hold: the unstable channel is not integrated at all.
-            dv_n.z = -v.z;
-        } else {
-            dv_n.z -= (k2 * dh_err + st.vert_accel_corr) * dt;
-            s.vert_accel_corr += k3 * dh_err * dt;
-        }
-        let v_new = v + dv_n;
-
-        // Position by the trapezoid of the velocity.
-        let v_avg = 0.5 * (v + v_new);
-        let rho_avg = self.frame_rate(&b, h_mid, &v_avg);
-        let q_en_new = UnitQuaternion::new_normalize(
-            (rotation_vector_to_quat(&(-rho_avg * dt)) * q_en).into_inner(),
-        );
-        if held {
-            if st.height_held == 0.0 {
-                // Aiding just lapsed: hold the last aided height.
-                s.h_hold = st.h_aid;
-            }
-            s.h = s.h_hold;
-            s.height_held = 1.0;
-        } else {
-            s.h = st.h + (v_avg.z - k1 * dh_err) * dt;
-            s.height_held = 0.0;
-        }
-
-        s.t = st.t + dt;
-        s.q_en = quat_to_array(&q_en_new);
-        s.q_bn = quat_to_array(&q_bn_new);
-        s.v_n = v_new.into();
-        s.prev2_dtheta = st.prev_dtheta;
-        s.prev2_dv = st.prev_dv;
-        s.prev_dtheta = dtheta.into();
-        s.prev_dv = dv.into();
-        s.prev_dv_n = dv_n.into();
-        s.n_prev = (st.n_prev + 1.0).min(2.0);
-        self.state = s;
+        let mut nav = self.navigation();
+        let omega_in_n = nav.frame_rate_mid(dt)?;
+        let mut att = AttitudeUpdate::from_state(self.config.coning, self.attitude_state());
+        let dv_sf_n = att.step(dtheta, dv, dt, omega_in_n)?;
+        nav.step(dv_sf_n, dt)?;
+        self.state = Self::join(att.state(), nav.state());
         Ok(())
-    }
-
-    /// Whether the height will be held for the step ending at `t_next`.
-    fn height_held_next(&self, t_next: f64) -> bool {
-        let age = t_next - self.state.t_aid;
-        // t_aid is −∞ before any aiding, so age is +∞ (never NaN: t is always finite).
-        age > self.config.aiding_timeout_s + 1e-9
-    }
-
-    /// Third-order loop gains for the triple pole at −1/τ (module docs).
-    fn loop_gains(&self, g: f64, sin_lat: f64) -> (f64, f64, f64) {
-        let s0 = 1.0 / self.config.baro_time_constant_s;
-        let (r_m, r_n) = self.config.ellipsoid.radii(sin_lat.clamp(-1.0, 1.0).asin());
-        let nu2 = g / (r_m * r_n).sqrt();
-        (3.0 * s0, 3.0 * s0 * s0 + 2.0 * nu2, s0 * s0 * s0)
     }
 
     fn b(&self) -> Matrix3<f64> {

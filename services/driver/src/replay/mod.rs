@@ -41,7 +41,7 @@
 //! # Ok::<(), ins_driver::ReplayError>(())
 //! ```
 
-mod lines;
+pub(crate) mod lines;
 mod psins;
 
 use std::fs::File;
@@ -534,7 +534,7 @@ fn psins_parser(header: PsinsHeader) -> Parser {
 /// Parse `N` numbers from a line (comma-separated when `columns` is given, else whitespace).
 /// `columns` maps each output to its index in the line; at least `min_fields` must be present
 /// (exactly `min_fields` for whitespace formats).
-fn parse_fields<const N: usize>(
+pub(crate) fn parse_fields<const N: usize>(
     file: &str,
     line: u64,
     text: &str,
