@@ -159,3 +159,29 @@ pub fn probe(exe: &Path, domain: &Domain, args: &[&str]) -> Command {
     cmd.args(args).arg("--domain").arg(domain.as_str());
     cmd
 }
+
+/// Live processes whose command line has the domain's name as an argument (`--domain NAME`):
+/// `(pid, argv)`. Zombies have an empty command line and are not listed.
+pub fn processes_in_domain(domain: &Domain) -> Vec<(u32, Vec<String>)> {
+    let mut found = Vec::new();
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return found;
+    };
+    for e in entries.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmdline) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = cmdline
+            .split(|b| *b == 0)
+            .filter(|a| !a.is_empty())
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        if args.iter().any(|a| a == domain.as_str()) {
+            found.push((pid, args));
+        }
+    }
+    found
+}

@@ -24,6 +24,9 @@
 //!
 //! [`run_default_alignment`] sequences the phases on sample time with the default schedule;
 //! tests use it and the supervisor can use it as its reference.
+//!
+//! The `ins-alignment` process wraps this library: [`process`] (CLI, wiring) over
+//! [`sequencer`] (the checkpoint / command protocol as a plain state machine).
 
 mod common;
 mod detector;

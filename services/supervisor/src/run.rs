@@ -474,7 +474,8 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
             }),
         );
     }
-    let read = beats.get("driver").map(|b| b.hb.published).unwrap_or(0);
+    // IMU samples the driver published, as counted by the health stage (which reads them all).
+    let read = last_health.map(|h| h.imu_samples).unwrap_or(0);
     let processed = last_nav
         .map(|n| n.header.imu_seq + 1)
         .or(last_checkpoint.map(|r| r.header.imu_seq + 1))

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use ins_system_tests::{DomainGuard, Proc, unique_domain};
+use ins_system_tests::{DomainGuard, Proc, processes_in_domain, unique_domain};
 
 const INS: &str = env!("CARGO_BIN_EXE_ins");
 const LONG: Duration = Duration::from_secs(300);
@@ -65,26 +65,13 @@ fn ins(domain: &ins_runtime::Domain, args: &[&str]) -> Command {
     cmd
 }
 
-/// Processes still running whose command line names the domain.
+/// Stage processes still running in the domain.
 fn orphans(domain: &ins_runtime::Domain) -> Vec<String> {
-    let mut found = Vec::new();
-    let Ok(entries) = std::fs::read_dir("/proc") else {
-        return found;
-    };
-    for e in entries.flatten() {
-        let Ok(cmdline) = std::fs::read(e.path().join("cmdline")) else {
-            continue;
-        };
-        let args: Vec<String> = cmdline
-            .split(|b| *b == 0)
-            .map(|a| String::from_utf8_lossy(a).into_owned())
-            .collect();
-        if args.iter().any(|a| a == domain.as_str()) && !args[0].ends_with("/ins") {
-            // Zombies have an empty cmdline; a listed process is alive.
-            found.push(args.join(" "));
-        }
-    }
-    found
+    processes_in_domain(domain)
+        .into_iter()
+        .filter(|(_, args)| !args[0].ends_with("/ins"))
+        .map(|(_, args)| args.join(" "))
+        .collect()
 }
 
 fn assert_clean(domain: &ins_runtime::Domain) {
@@ -339,9 +326,9 @@ fn a_stage_killed_during_navigation_is_restarted_and_the_run_completes() {
             ],
         ),
     );
-    // Wait until the navigation stage runs, then SIGKILL it.
+    // Wait until the navigation stage has navigated 2 s of sample time, then SIGKILL it.
     let nav_pid = wait_for_stage(&domain, "navigation", Duration::from_secs(30));
-    std::thread::sleep(Duration::from_millis(1500)); // let it navigate a while (paced run)
+    wait_for_navigation(&domain, 2.0, Duration::from_secs(60));
     // SAFETY: kill(2) on a pid we just read from /proc for this test's domain.
     unsafe {
         libc::kill(nav_pid as i32, libc::SIGKILL);
@@ -367,32 +354,36 @@ fn a_stage_killed_during_navigation_is_restarted_and_the_run_completes() {
     assert_clean(&domain);
 }
 
+/// Watches the domain's navigation solutions until one reaches `t_s` of sample time.
+fn wait_for_navigation(domain: &ins_runtime::Domain, t_s: f64, timeout: Duration) {
+    use ins_messages::topics::NavigationTopic;
+    let opts =
+        ins_runtime::StageOptions::new(ins_messages::StageId::Tool, "test-watch", domain.clone());
+    let watcher = ins_runtime::Stage::new(opts).unwrap();
+    let nav = watcher.subscriber::<NavigationTopic>().unwrap();
+    nav.connect(timeout).unwrap();
+    let deadline = std::time::Instant::now() + timeout;
+    while std::time::Instant::now() < deadline {
+        if let Some(n) = nav.receive_timeout(Duration::from_millis(100)).unwrap()
+            && n.header.sensor_time_ns as f64 * 1e-9 >= t_s
+        {
+            return;
+        }
+    }
+    panic!("navigation never reached {t_s} s");
+}
+
 fn wait_for_stage(domain: &ins_runtime::Domain, stage: &str, timeout: Duration) -> u32 {
     let deadline = std::time::Instant::now() + timeout;
+    let exe = format!("ins-{stage}");
     loop {
-        for e in std::fs::read_dir("/proc").unwrap().flatten() {
-            let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-                continue;
-            };
-            let Ok(cmdline) = std::fs::read(e.path().join("cmdline")) else {
-                continue;
-            };
-            let args: Vec<String> = cmdline
-                .split(|b| *b == 0)
-                .map(|a| String::from_utf8_lossy(a).into_owned())
-                .collect();
-            if args
-                .first()
-                .is_some_and(|a| a.ends_with(&format!("ins-{stage}")))
-                && args.iter().any(|a| a == domain.as_str())
-            {
-                return pid;
-            }
+        if let Some((pid, _)) = processes_in_domain(domain)
+            .into_iter()
+            .find(|(_, args)| args[0].ends_with(&exe))
+        {
+            return pid;
         }
-        assert!(
-            std::time::Instant::now() < deadline,
-            "ins-{stage} never started"
-        );
+        assert!(std::time::Instant::now() < deadline, "{exe} never started");
         // Bounded poll of /proc for the stage to appear.
         std::thread::sleep(Duration::from_millis(20));
     }

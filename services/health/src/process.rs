@@ -1,0 +1,132 @@
+//! The `ins-health` process: subscribes to `ins/v1/imu/raw` (its main input, part of the
+//! lossless chain, so the work per sample is a few counters), `ins/v1/health/heartbeat` and
+//! `ins/v1/navigation/solution`, and publishes a [`HealthStatus`] on `ins/v1/health/status`
+//! on every heartbeat period of the stage, and a last one flagged end of stream when the raw
+//! IMU stream ends (then it reports Finished and exits 0).
+//!
+//! Only the raw IMU publisher is waited for at start; heartbeats and navigation solutions are
+//! taken whenever their publishers appear.
+
+use std::time::Duration;
+
+use clap::Parser;
+use ins_messages::StageId;
+use ins_messages::StageState;
+use ins_messages::topics::{HealthTopic, HeartbeatTopic, NavigationTopic, RawImuTopic};
+use ins_runtime::{Flow, ReceiveError, RunEnd, Stage, StageArgs, mono_ns};
+
+use crate::{HealthConfig, HealthMonitor};
+
+/// Command line of `ins-health`.
+#[derive(Debug, Clone, Parser)]
+#[command(
+    name = "ins-health",
+    about = "Monitors the INS: IMU stream liveness, gaps and status, stage heartbeats, \
+             dropped samples and end-to-end latency; publishes the health status",
+    after_help = "Exit status: 0 end of the raw IMU stream or terminated by SIGINT/SIGTERM; \
+                  1 set-up or runtime error (shared memory, no raw IMU publisher); 2 bad \
+                  arguments.\n\nExample:\n  ins-health --domain run1 --imu-timeout-ms 500 \
+                  --latency-limit-ms 20"
+)]
+pub struct HealthCli {
+    /// Stage options (--heartbeat-ms is also the status period).
+    #[command(flatten)]
+    pub stage: StageArgs,
+    /// The IMU stream has stopped after this long without a sample [ms].
+    #[arg(long, default_value_t = 1000)]
+    pub imu_timeout_ms: u64,
+    /// A stage is stale when its last heartbeat is older than this [ms].
+    #[arg(long, default_value_t = 1500)]
+    pub stale_after_ms: u64,
+    /// End-to-end latency limit (p99, driver to navigation) [ms].
+    #[arg(long, default_value_t = 50.0)]
+    pub latency_limit_ms: f64,
+    /// Longest wait for the raw IMU publisher [s].
+    #[arg(long, default_value_t = 30.0)]
+    pub connect_timeout_s: f64,
+}
+
+impl HealthCli {
+    /// The monitor limits.
+    pub fn config(&self) -> HealthConfig {
+        HealthConfig {
+            imu_timeout_ns: self.imu_timeout_ms.saturating_mul(1_000_000),
+            stale_after_ns: self.stale_after_ms.saturating_mul(1_000_000),
+            latency_limit_ns: (self.latency_limit_ms.max(0.0) * 1e6) as u64,
+        }
+    }
+}
+
+/// Why the stage stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum HealthStageError {
+    /// Shared memory set-up.
+    #[error(transparent)]
+    Setup(#[from] ins_runtime::SetupError),
+    /// Waiting for the raw IMU publisher.
+    #[error(transparent)]
+    Connect(#[from] ReceiveError),
+    /// The wait loop or the handler.
+    #[error(transparent)]
+    Run(#[from] ins_runtime::RunError),
+}
+
+/// Runs the stage; `Ok` at the end of the raw IMU stream or on SIGINT/SIGTERM.
+pub fn run(cli: &HealthCli) -> Result<RunEnd, HealthStageError> {
+    let mut monitor = HealthMonitor::new(cli.config());
+    let stage = Stage::new(cli.stage.init(StageId::Health))?;
+    let output = stage.publisher::<HealthTopic>()?;
+    let imu = stage.subscriber::<RawImuTopic>()?;
+    let heartbeats = stage.subscriber::<HeartbeatTopic>()?;
+    let navigation = stage.subscriber::<NavigationTopic>()?;
+    match imu.connect(Duration::from_secs_f64(cli.connect_timeout_s.max(0.0))) {
+        Ok(()) => {}
+        Err(ReceiveError::Interrupted) => return Ok(RunEnd::Terminated),
+        Err(e) => {
+            stage.set_state(StageState::Failed);
+            return Err(e.into());
+        }
+    }
+    stage.set_state(StageState::Ready);
+    let period_ns = stage.options().heartbeat_period.as_nanos() as u64;
+    let mut last_status_ns = 0u64;
+    let end = stage.run(&[&imu, &heartbeats, &navigation], |_wake| {
+        let now = mono_ns();
+        while let Some(hb) = heartbeats.receive()? {
+            monitor.on_heartbeat(&hb, now);
+        }
+        while let Some(solution) = navigation.receive()? {
+            monitor.on_navigation(&solution, mono_ns());
+        }
+        let mut ended = false;
+        while let Some(sample) = imu.receive()? {
+            monitor.on_imu(&sample, now);
+            if sample.header.is_end_of_stream() {
+                ended = true;
+                break;
+            }
+        }
+        let now = mono_ns();
+        if ended {
+            output.publish(monitor.end_of_stream_status(now))?;
+            return Ok(Flow::Finish);
+        }
+        if now.saturating_sub(last_status_ns) >= period_ns {
+            output.publish(monitor.status(now))?;
+            last_status_ns = now;
+        }
+        Ok(Flow::Continue)
+    })?;
+    Ok(end)
+}
+
+/// Runs the stage and returns the exit status, printing an error on stderr.
+pub fn main(cli: HealthCli) -> i32 {
+    match run(&cli) {
+        Ok(_) => 0,
+        Err(e) => {
+            eprintln!("ins-health: {e}");
+            1
+        }
+    }
+}

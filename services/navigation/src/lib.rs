@@ -1,0 +1,19 @@
+//! `ins-navigation`: the navigation stage of the INS, the velocity and position half of the
+//! strapdown mechanization ([`ins_navmath::NavigationUpdate`]) as a process.
+//!
+//! It takes the attitude stage's [`AttitudeSample`](ins_messages::AttitudeSample)s
+//! (q_b^n and Δv_sf^n in the mechanization frame), adds gravity and Coriolis, integrates
+//! velocity and position and publishes a [`NavSolution`](ins_messages::NavSolution) for every
+//! one, with the frame rate ω_in^n and the complete navigation state that the attitude stage
+//! feeds back (README "Frame-rate feedback") and a restarted stage resumes from.
+//!
+//! - [`state`]: the navigation state in `NavSolution::state` (layout and version);
+//! - [`stage`]: the stage logic without IPC ([`NavigationStage`]): start at the Navigate
+//!   command, height-aiding watermark, gaps, restart;
+//! - [`process`]: the process wiring over `ins-runtime` and its command line.
+
+pub mod process;
+pub mod stage;
+pub mod state;
+
+pub use stage::{NavigationOptions, NavigationStage, Progress, StageError};
