@@ -10,14 +10,15 @@ use std::time::{Duration, Instant};
 
 use ins_runtime::Domain;
 
-/// A domain no other test (in this or another process) uses: name, pid and a counter.
+/// A domain no other test (in this or another process) uses: pid, a counter and the first
+/// 8 characters of the test's tag (at most 20 characters, see `MAX_DOMAIN_LEN`).
 pub fn unique_domain(test: &str) -> Domain {
     static COUNTER: AtomicU32 = AtomicU32::new(0);
     let n = COUNTER.fetch_add(1, Ordering::Relaxed);
     let short: String = test
         .chars()
         .filter(|c| c.is_ascii_alphanumeric())
-        .take(16)
+        .take(8)
         .collect();
     Domain::new(&format!("t{}_{}_{}", std::process::id(), n, short)).expect("valid domain")
 }

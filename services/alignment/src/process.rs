@@ -86,6 +86,9 @@ pub struct Cli {
     pub stage: StageArgs,
 }
 
+/// Samples taken from shared memory ahead of the alignment at most.
+const INPUT_HIGH_WATER: usize = 256;
+
 fn finite(s: &str) -> Result<f64, String> {
     let v: f64 = s.parse().map_err(|e| format!("{e}"))?;
     if v.is_finite() {
@@ -386,18 +389,26 @@ pub fn run(cli: &Cli) -> Result<RunEnd, Box<dyn std::error::Error>> {
     };
     let end = stage.run(&[&corrected, &modes], |wake| {
         loop {
-            while let Some(s) = corrected.receive()? {
+            // Take input only up to a small high-water mark: while a checkpoint waits for
+            // its answer the rest stays in shared memory, so the lossless chain upstream is
+            // held back instead of running ahead of the alignment (the attitude stage, which
+            // holds the samples until navigation starts, would otherwise overflow).
+            let mut progressed = false;
+            while w.ring.len() < INPUT_HIGH_WATER {
+                let Some(s) = corrected.receive()? else { break };
                 w.buffer(&stage, s);
+                progressed = true;
             }
-            let mut commands = 0;
             while let Some(c) = modes.receive()? {
                 w.command(&stage, &c);
-                commands += 1;
+                progressed = true;
             }
+            let before = w.ring.len();
             if w.process(&stage, &output)? {
                 break;
             }
-            if commands == 0 {
+            progressed |= w.ring.len() != before;
+            if !progressed {
                 break;
             }
         }

@@ -152,7 +152,16 @@ impl AttitudeStage {
     }
 
     /// Whether another IMU sample can be buffered (else leave it in the input queue).
-    pub fn can_accept_imu(&self) -> bool {
+    ///
+    /// Before the Navigate command the buffer is a window over the newest samples: the oldest
+    /// is discarded when it is full. That loses nothing, since navigation starts after the
+    /// sample the alignment has reached, and the alignment is never further behind this stage
+    /// than the queues between them (about a thousand samples). Holding the samples instead
+    /// would stop the lossless chain before the alignment could reach its end.
+    pub fn can_accept_imu(&mut self) -> bool {
+        if self.start.is_none() && self.imu.len() >= self.opts.buffer_capacity {
+            self.imu.pop_front();
+        }
         self.imu.len() < self.opts.buffer_capacity
     }
 

@@ -148,6 +148,10 @@ fn stationary_60_s_through_the_binary_stays_at_the_site_and_ends_cleanly() {
     let (r_m, r_n) = traj.ellipsoid.radii(traj.lat);
     let north = (sol.lat - traj.lat) * (r_m + traj.h);
     let east = (sol.lon - traj.lon) * (r_n + traj.h) * traj.lat.cos();
+    println!(
+        "ins-attitude 60 s: {north:.2e} m N, {east:.2e} m E, heading {:.2e}°, samples {received}",
+        wrap_pi(sol.euler[2] - 237f64.to_radians()).to_degrees()
+    );
     assert!(north.hypot(east) < 0.02, "{north} m N, {east} m E");
     let dpsi = wrap_pi(sol.euler[2] - 237f64.to_radians()).to_degrees();
     assert!(dpsi.abs() < 1e-5, "heading error {dpsi}°");

@@ -1,7 +1,7 @@
 //! Multi-process test of the `ins-calibration` binary behind the real `ins-driver` simulator:
 //! driver → calibration → a subscriber in this test, over real shared memory.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -12,44 +12,18 @@ use ins_system_tests::{DomainGuard, Proc, unique_domain};
 
 const LONG: Duration = Duration::from_secs(60);
 
-/// The `ins-driver` binary of the same build (cargo builds only this package's binaries for
-/// its tests, so build the driver's if needed: a no-op when it is up to date).
+/// The `ins-driver` binary of the same build. Cargo builds another package's binaries only
+/// when that package is tested too, as `cargo test --release --workspace` does.
 fn driver_exe() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let profile_dir = exe.parent().unwrap().parent().unwrap().to_path_buf();
-    let target_dir = profile_dir.parent().unwrap();
-    let profile = profile_dir
-        .file_name()
+    let bin = Path::new(env!("CARGO_BIN_EXE_ins-calibration"))
+        .parent()
         .unwrap()
-        .to_str()
-        .unwrap()
-        .to_string();
-    let profile = if profile == "debug" {
-        "dev".to_string()
-    } else {
-        profile
-    };
-    let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../Cargo.toml");
-    let status = Command::new(env!("CARGO"))
-        .args([
-            "build",
-            "--quiet",
-            "-p",
-            "ins-driver",
-            "--bin",
-            "ins-driver",
-        ])
-        .arg("--profile")
-        .arg(&profile)
-        .arg("--manifest-path")
-        .arg(&manifest)
-        .arg("--target-dir")
-        .arg(target_dir)
-        .status()
-        .expect("run cargo build for ins-driver");
-    assert!(status.success(), "building ins-driver failed");
-    let bin = profile_dir.join("ins-driver");
-    assert!(bin.exists(), "{} missing", bin.display());
+        .join("ins-driver");
+    assert!(
+        bin.is_file(),
+        "{} is not built: run the tests with `cargo test --release --workspace`",
+        bin.display()
+    );
     bin
 }
 

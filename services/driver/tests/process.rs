@@ -304,6 +304,9 @@ fn sigterm_stops_a_realtime_run_with_an_end_of_stream_and_exit_0() {
     let mut eos = None;
     while eos.is_none() {
         assert!(Instant::now() < deadline, "no end of stream after SIGTERM");
+        // Keep beating: the driver's heartbeat subscriber may join after our Ready beat, and
+        // history reaches it only with a later beat.
+        stage.heartbeat_if_due();
         if let Some(s) = input.receive_timeout(Duration::from_millis(200)).unwrap() {
             if s.header.is_end_of_stream() {
                 eos = Some(s);

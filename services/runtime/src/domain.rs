@@ -19,10 +19,12 @@ pub const DOMAIN_ENV: &str = "INS_DOMAIN";
 pub const ROOT_ENV: &str = "INS_IOX2_ROOT";
 /// Root directory of iceoryx2's files when [`ROOT_ENV`] is not set.
 pub const DEFAULT_ROOT: &str = "/tmp/iceoryx2";
-/// Longest domain name accepted.
-pub const MAX_DOMAIN_LEN: usize = 40;
+/// Longest domain name accepted. The name appears twice in the paths of iceoryx2's event
+/// sockets (root directory and prefix), and a Unix socket path has at most 107 bytes: with the
+/// default root, names of 24 characters already fail to create listeners.
+pub const MAX_DOMAIN_LEN: usize = 20;
 
-/// A validated domain name: 1 to 40 characters of `[A-Za-z0-9_-]`.
+/// A validated domain name: 1 to 20 characters of `[A-Za-z0-9_-]`.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub struct Domain(String);
 

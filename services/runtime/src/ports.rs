@@ -303,9 +303,12 @@ pub struct Input<T: Topic> {
     service: PubSubFactory<Svc, T::Payload, ()>,
     name: String,
     pending: RefCell<VecDeque<T::Payload>>,
-    next_seq: Cell<Option<u64>>,
+    next_seq: [Cell<Option<u64>>; SEQ_SLOTS],
     counters: Rc<Counters>,
 }
+
+/// Publishers whose sequence numbers an input follows apart: one per stage id.
+const SEQ_SLOTS: usize = 16;
 
 impl<T: Topic> Input<T> {
     pub(crate) fn new(
@@ -338,7 +341,7 @@ impl<T: Topic> Input<T> {
             service,
             name,
             pending: RefCell::new(VecDeque::new()),
-            next_seq: Cell::new(None),
+            next_seq: Default::default(),
             counters,
         })
     }
@@ -374,14 +377,17 @@ impl<T: Topic> Input<T> {
         let c = &self.counters;
         c.received.set(c.received.get() + 1);
         c.last_input.set(*header);
+        // Sequence numbers are per publisher; a topic with several (heartbeats) has one
+        // publisher per stage.
+        let slot = (header.stage as usize).min(SEQ_SLOTS - 1);
         let seq = header.stream_seq;
-        if let Some(expected) = self.next_seq.get()
+        if let Some(expected) = self.next_seq[slot].get()
             && seq > expected
         {
             c.gaps.set(c.gaps.get() + (seq - expected));
         }
         // A lower number is a new publisher instance (a restarted stage): start again.
-        self.next_seq.set(Some(seq + 1));
+        self.next_seq[slot].set(Some(seq + 1));
     }
 
     /// Takes every sample available now, calling `f` for each; returns how many.

@@ -45,6 +45,9 @@ pub enum RunFailure {
     Interrupted,
 }
 
+/// A run whose stages deliver nothing for this long after the driver ended has stalled.
+const STALL_LIMIT: Duration = Duration::from_secs(10);
+
 fn deg(x: f64) -> f64 {
     x.to_degrees()
 }
@@ -206,12 +209,15 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     let mut last_progress = Instant::now();
     let started = Instant::now();
     let mut restarts_log: Vec<String> = Vec::new();
+    let mut last_data_at = Instant::now();
 
     let inputs: [&dyn Wakeable; 5] = [&align_in, &nav_in, &truth_in, &hb_in, &health_in];
     let end = stage.run(&inputs, |_wake| {
         mode_out.update_connections();
+        let mut got_data = false;
         // Alignment reports: rows, and the sequence at checkpoints.
         while let Some(r) = align_in.receive()? {
+            got_data = true;
             if r.header.is_end_of_stream() {
                 align_done = true;
                 stream_error |= r.header.flags & HEADER_STREAM_ERROR != 0;
@@ -256,6 +262,7 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
             }
         }
         while let Some(n) = nav_in.receive()? {
+            got_data = true;
             if n.header.is_end_of_stream() {
                 nav_done = true;
                 stream_error |= n.header.flags & HEADER_STREAM_ERROR != 0;
@@ -294,6 +301,8 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
         }
         while let Some(hs) = health_in.receive()? {
             if hs.header.is_end_of_stream() {
+                // The final status: its counters cover the whole run.
+                last_health = Some(hs);
                 continue;
             }
             if hs.level == HEALTH_FAULT
@@ -380,6 +389,25 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
             );
         }
         let data_done = nav_done || (align_done && nav_start.is_none());
+        if got_data {
+            last_data_at = Instant::now();
+        }
+        let driver_gone = children
+            .iter()
+            .any(|c| c.plan.name == "driver" && !c.is_running() && !c.restart_pending());
+        if driver_gone && !data_done && last_data_at.elapsed() > STALL_LIMIT {
+            let running: Vec<&str> = children
+                .iter()
+                .filter(|c| c.is_running())
+                .map(|c| c.plan.name.as_str())
+                .collect();
+            fault = Some(format!(
+                "the pipeline made no progress for {} s after the driver ended; still running: {}",
+                STALL_LIMIT.as_secs(),
+                running.join(", ")
+            ));
+            return Ok(Flow::Finish);
+        }
         if fault.is_some() {
             return Ok(Flow::Finish);
         }
