@@ -90,6 +90,10 @@ impl Supervised {
             .stdin(Stdio::null())
             .stdout(Stdio::inherit())
             .stderr(Stdio::inherit());
+        if std::env::var_os("RUST_LOG").is_none() {
+            // The stages log warnings and errors unless the user asks for more.
+            cmd.env("RUST_LOG", "warn");
+        }
         // SAFETY: only async-signal-safe calls between fork and exec: the child gets SIGTERM
         // when the supervisor dies (no orphans), and its own process group, so a terminal's
         // Ctrl-C reaches the supervisor, which shuts the stages down in order.

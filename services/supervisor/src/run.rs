@@ -716,11 +716,7 @@ fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String> {
                 plan.mode_plan.checkpoint_s.to_string(),
             ]);
         }
-        "navigation" => {
-            if plan.baro.is_some() {
-                a.push("--baro".into());
-            }
-        }
+        "navigation" if plan.baro.is_some() => a.push("--baro".into()),
         "health" => {
             a.extend([
                 "--stale-after-ms".into(),
