@@ -59,9 +59,12 @@ const FAST: &[&str] = &[
 fn ins(domain: &ins_runtime::Domain, args: &[&str]) -> Command {
     let _ = bin_dir();
     let mut cmd = Command::new(INS);
+    // A generous give-up bound: on a loaded 2-core CI machine a stage may be starved for a
+    // while, and these tests check that nothing is lost.
     cmd.args(args)
         .arg("--set")
-        .arg(format!("runtime.domain=\"{}\"", domain.as_str()));
+        .arg(format!("runtime.domain=\"{}\"", domain.as_str()))
+        .args(["--set", "runtime.lossless_give_up_ms=10000"]);
     cmd
 }
 
@@ -207,7 +210,8 @@ fn csv_fixture_replays_to_solution_csv() {
 fn replay_speed_does_not_change_the_solution() {
     let imu = fixture("static.csv").display().to_string();
     let mut outputs = Vec::new();
-    for speed in [None, Some("4")] {
+    // As fast as possible, at 4× real time, and as fast as possible again.
+    for speed in [None, Some("4"), None] {
         let domain = unique_domain("speed");
         let _g = DomainGuard(domain.clone());
         let out = tempfile::tempdir().unwrap();
@@ -421,4 +425,50 @@ fn bad_launch_files_are_rejected_with_the_key_named() {
         checked += 1;
     }
     assert!(checked >= 10);
+}
+
+#[test]
+fn a_stopped_imu_stream_ends_the_run_in_a_fault_and_everything_is_reaped() {
+    let domain = unique_domain("imustop");
+    let _g = DomainGuard(domain.clone());
+    let out = tempfile::tempdir().unwrap();
+    let out_s = out.path().display().to_string();
+    let mut p = Proc::spawn(
+        "ins",
+        ins(
+            &domain,
+            &[
+                "run",
+                "--out",
+                &out_s,
+                "--initial-attitude",
+                "1.5,-2,37",
+                "--set",
+                "source.duration_s=60",
+                "--set",
+                "source.rate_hz=100",
+                "--set",
+                "source.realtime=true",
+                "--set",
+                "mode_plan.imu_stopped_ms=1000",
+            ],
+        ),
+    );
+    let driver = wait_for_stage(&domain, "driver", Duration::from_secs(30));
+    wait_for_navigation(&domain, 1.0, Duration::from_secs(60));
+    // The sensor hangs: the driver process stops (SIGSTOP) without exiting.
+    // SAFETY: kill(2) on the pid of this test's driver.
+    unsafe {
+        libc::kill(driver as i32, libc::SIGSTOP);
+    }
+    let (status, _) = p.wait_exit(LONG);
+    assert_eq!(status.code(), Some(1));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("summary.json")).unwrap())
+            .unwrap();
+    let fault = summary["fault"].as_str().unwrap_or_default();
+    assert!(fault.contains("IMU stream stopped"), "{summary}");
+    // What was computed before the stop is kept.
+    assert!(read_csv(&out.path().join("solution.csv")).len() >= 10);
+    assert_clean(&domain);
 }
