@@ -6,6 +6,10 @@
 //! after every sample whether its current phase has converged, but never changes phase by
 //! itself: the supervisor calls [`FineAligner::command_phase`] from those reports.
 //!
+//! Two implementations sit behind [`FineAligner`], chosen by name ([`aligner_by_name`]):
+//! `"loop"` ([`LoopAligner`], the feedback loops above) and `"kalman"` ([`KalmanAligner`], an
+//! error-state Kalman filter with zero-velocity updates in the same phases).
+//!
 //! A process drives it like this:
 //!
 //! ```no_run
@@ -31,6 +35,7 @@
 mod common;
 mod detector;
 
+mod kalman;
 mod loops;
 pub mod process;
 pub mod sequencer;
@@ -43,6 +48,7 @@ use nalgebra::UnitQuaternion;
 
 pub use common::{coarse_attitude, naive_average_attitude};
 pub use detector::MotionThresholds;
+pub use kalman::KalmanAligner;
 pub use loops::{LoopAligner, loop_gains};
 
 /// Latitude beyond which gyrocompassing is flagged degraded [rad] (80°).
@@ -244,6 +250,13 @@ pub struct AlignmentConfig {
     pub accel_bias_sigma: f64,
     /// Expected residual gyro drift, 1σ [rad/s] (sets the heading 1σ floor δω/(U cos φ)).
     pub gyro_bias_sigma: f64,
+    /// Gyro white noise (angle random walk), 1σ density [rad/√s]: process noise of the
+    /// Kalman aligner's attitude (the data's own increments include rocking and quantization,
+    /// which are not attitude errors).
+    pub gyro_noise_density: f64,
+    /// Accelerometer white noise (velocity random walk), 1σ density [m/s/√s]: the floor of
+    /// the Kalman aligner's velocity process noise.
+    pub accel_noise_density: f64,
     /// Natural frequency of the fine-leveling loops [rad/s].
     pub leveling_bandwidth: f64,
     /// Natural frequency of the gyrocompass loop [rad/s] (low: filters the rocking).
@@ -259,23 +272,28 @@ pub struct AlignmentConfig {
 }
 
 impl AlignmentConfig {
-    /// Defaults for a tactical-grade IMU (1 mg, 1 °/h): same loops, larger 1σ floors.
+    /// Defaults for a tactical-grade IMU (1 mg, 1 °/h; 0.1 °/√h, 50 µg/√Hz): same loops,
+    /// larger 1σ floors.
     pub fn tactical() -> Self {
         Self {
             accel_bias_sigma: 1e-3 * 9.80665,
             gyro_bias_sigma: 1.0_f64.to_radians() / 3600.0,
+            gyro_noise_density: 0.1_f64.to_radians() / 60.0,
+            accel_noise_density: 50e-6 * 9.80665,
             ..Self::default()
         }
     }
 }
 
 impl Default for AlignmentConfig {
-    /// Navigation grade: 50 µg, 0.01 °/h; loops at 0.1 rad/s (leveling) and 0.02 rad/s
+    /// Navigation grade: 50 µg, 0.01 °/h, 0.001 °/√h, 10 µg/√Hz; loops at 0.1 rad/s (leveling) and 0.02 rad/s
     /// (gyrocompass), damping 0.707; coarse 10 s, fine leveling 60 s.
     fn default() -> Self {
         Self {
             accel_bias_sigma: 50e-6 * 9.80665,
             gyro_bias_sigma: 0.01_f64.to_radians() / 3600.0,
+            gyro_noise_density: 0.001_f64.to_radians() / 60.0,
+            accel_noise_density: 10e-6 * 9.80665,
             leveling_bandwidth: 0.1,
             gyrocompass_bandwidth: 0.02,
             damping: std::f64::consts::FRAC_1_SQRT_2,
@@ -289,7 +307,7 @@ impl Default for AlignmentConfig {
 /// The interface of a fine aligner, so that the launch file can choose one by name
 /// ([`aligner_by_name`]). Every implementation runs all three phases.
 pub trait FineAligner: Send {
-    /// Implementation name as used in the launch file (`"loop"`).
+    /// Implementation name as used in the launch file (`"loop"`, `"kalman"`).
     fn name(&self) -> &'static str;
     /// Processes one IMU sample (compensated increments, body frame) and reports.
     fn step(&mut self, sample: &ImuRecord) -> AlignmentReport;
@@ -301,16 +319,15 @@ pub trait FineAligner: Send {
 }
 
 /// The names [`aligner_by_name`] knows.
-pub const ALIGNER_NAMES: &[&str] = &["loop"];
+pub const ALIGNER_NAMES: &[&str] = &["loop", "kalman"];
 
 /// Unknown aligner name.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error(
-    "unknown aligner `{0}`: expected `loop` (a Kalman-filter aligner is planned behind the same trait)"
-)]
+#[error("unknown aligner `{0}`: expected `loop` or `kalman`")]
 pub struct UnknownAligner(pub String);
 
-/// The aligner implementation named `name` (`"loop"`).
+/// The aligner implementation named `name`: `"loop"` ([`LoopAligner`]) or `"kalman"`
+/// ([`KalmanAligner`]).
 pub fn aligner_by_name(
     name: &str,
     site: Site,
@@ -318,7 +335,7 @@ pub fn aligner_by_name(
 ) -> Result<Box<dyn FineAligner>, UnknownAligner> {
     match name {
         "loop" => Ok(Box::new(LoopAligner::new(site, config))),
-
+        "kalman" => Ok(Box::new(KalmanAligner::new(site, config))),
         other => Err(UnknownAligner(other.to_string())),
     }
 }

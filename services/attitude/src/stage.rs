@@ -323,6 +323,11 @@ impl AttitudeStage {
         out: &mut dyn FnMut(&AttitudeSample),
     ) -> Result<Progress, StageError> {
         let lag = self.opts.feedback_lag as u64;
+        if self.start.is_none() && self.imu.back().is_some_and(|s| s.header.is_end_of_stream()) {
+            // The stream ended before navigation was commanded: nothing to navigate.
+            let keep = self.imu.len() - 1;
+            self.imu.drain(..keep);
+        }
         while let Some(&s) = self.imu.front() {
             let k = s.header.imu_seq;
             if s.header.is_end_of_stream() {

@@ -183,6 +183,18 @@ fn end_of_stream_is_passed_on_also_before_navigate() {
     assert_eq!(p, Progress::Finished);
     assert_eq!(out.len(), 1);
     assert!(out[0].header.is_end_of_stream());
+    // Samples, then the end, and never a Navigate command (the data ended during alignment):
+    // the end is still passed on, with nothing navigated.
+    let mut att = AttitudeStage::new(AttitudeOptions::default());
+    for k in 0..5 {
+        att.push_imu(imu(k));
+    }
+    att.push_imu(eos(5));
+    let (out, p) = run(&mut att);
+    assert_eq!(p, Progress::Finished);
+    assert_eq!(out.len(), 1);
+    assert_eq!(out[0].header.imu_seq, 5);
+    assert!(out[0].header.is_end_of_stream());
     // A command before the end: it is still the end, with imu_seq one past the last.
     let mut att = AttitudeStage::new(AttitudeOptions::default());
     att.on_command(&command(0));

@@ -360,7 +360,7 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
                                     ));
                                 }
                             }
-                            None => {}
+                            None => tracing::info!(stage = %name, "stage finished ({status})"),
                         }
                     }
                     ChildEvent::Restarted { name, pid } => {
@@ -539,6 +539,13 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
         }
     }
     print_summary(&summary);
+    if aligning && navigate_report.is_none() && fault.is_none() && !interrupted {
+        eprintln!(
+            "ins: warning: the data ended during {} before the alignment completed; nothing was \
+             navigated (give more data or shorten the mode plan)",
+            sequencer.mode().name()
+        );
+    }
     if let Some(e) = write_error {
         return Err(RunFailure::Fault(format!("cannot write the outputs: {e}")));
     }

@@ -472,3 +472,38 @@ fn a_stopped_imu_stream_ends_the_run_in_a_fault_and_everything_is_reaped() {
     assert!(read_csv(&out.path().join("solution.csv")).len() >= 10);
     assert_clean(&domain);
 }
+
+#[test]
+fn the_laser_gyro_recording_aligns_through_the_whole_system() {
+    let imu = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/psins-lasergyro/lasergyro.imu")
+        .display()
+        .to_string();
+    for aligner in ["loop", "kalman"] {
+        let domain = unique_domain("lasergyro");
+        let _g = DomainGuard(domain.clone());
+        let out = tempfile::tempdir().unwrap();
+        let out_s = out.path().display().to_string();
+        let args = format!("stages.alignment.args=[\"--aligner\",\"{aligner}\"]");
+        // The site comes from the file's header; the default mode plan.
+        run_ok(
+            &domain,
+            &["run", "--imu", &imu, "--out", &out_s, "--set", &args],
+        );
+        let summary: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.path().join("summary.json")).unwrap(),
+        )
+        .unwrap();
+        let heading = summary["alignment"]["heading_deg"].as_f64().unwrap();
+        assert!(
+            (heading - 90.6).abs() <= 0.3,
+            "{aligner}: heading {heading}"
+        );
+        assert_eq!(summary["alignment"]["completed"], true);
+        // Every sample of the recording went through, none lost.
+        assert_eq!(summary["samples"]["read"], 184_718);
+        assert_eq!(summary["samples"]["processed"], 184_718);
+        assert_eq!(summary["samples"]["dropped"], 0);
+        assert_clean(&domain);
+    }
+}
