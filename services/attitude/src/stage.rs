@@ -109,6 +109,8 @@ pub struct AttitudeStage {
     predictor: FrameRatePredictor,
     last_published: Option<u64>,
     restored: bool,
+    /// The supervisor said (Idle or Fault before Navigate) that no navigation will come.
+    no_navigation: bool,
     restore_att: Option<AttitudeSample>,
     restore_nav: Option<NavSolution>,
     errors: u64,
@@ -143,6 +145,7 @@ impl AttitudeStage {
             predictor: FrameRatePredictor::new(lag),
             last_published: None,
             restored: false,
+            no_navigation: false,
             restore_att: None,
             restore_nav: None,
             errors: 0,
@@ -173,6 +176,12 @@ impl AttitudeStage {
     /// Takes a mode command: the first Navigate command with an initial state starts the
     /// stage at its `header.imu_seq`; others are ignored.
     pub fn on_command(&mut self, cmd: &ModeCommand) {
+        if self.start.is_none()
+            && matches!(Mode::from_wire(cmd.mode), Some(Mode::Idle | Mode::Fault))
+        {
+            // The alignment ended (or failed) without navigation.
+            self.no_navigation = true;
+        }
         if self.start.is_some()
             || Mode::from_wire(cmd.mode) != Some(Mode::Navigate)
             || cmd.flags & CMD_HAS_INITIAL_STATE == 0
@@ -323,8 +332,11 @@ impl AttitudeStage {
         out: &mut dyn FnMut(&AttitudeSample),
     ) -> Result<Progress, StageError> {
         let lag = self.opts.feedback_lag as u64;
-        if self.start.is_none() && self.imu.back().is_some_and(|s| s.header.is_end_of_stream()) {
-            // The stream ended before navigation was commanded: nothing to navigate.
+        if self.start.is_none()
+            && self.no_navigation
+            && self.imu.back().is_some_and(|s| s.header.is_end_of_stream())
+        {
+            // The stream ended and the supervisor said no navigation will come.
             let keep = self.imu.len() - 1;
             self.imu.drain(..keep);
         }

@@ -183,13 +183,21 @@ fn end_of_stream_is_passed_on_also_before_navigate() {
     assert_eq!(p, Progress::Finished);
     assert_eq!(out.len(), 1);
     assert!(out[0].header.is_end_of_stream());
-    // Samples, then the end, and never a Navigate command (the data ended during alignment):
-    // the end is still passed on, with nothing navigated.
+    // Samples, then the end, and the supervisor says no navigation will come (the data
+    // ended during the alignment): the end is passed on, with nothing navigated. Until it
+    // says so, a Navigate command may still come for a buffered sample.
     let mut att = AttitudeStage::new(AttitudeOptions::default());
     for k in 0..5 {
         att.push_imu(imu(k));
     }
     att.push_imu(eos(5));
+    let (out, p) = run(&mut att);
+    assert!(out.is_empty());
+    assert_ne!(p, Progress::Finished);
+    let mut idle = command(5);
+    idle.mode = Mode::Idle as u32;
+    idle.flags = 0;
+    att.on_command(&idle);
     let (out, p) = run(&mut att);
     assert_eq!(p, Progress::Finished);
     assert_eq!(out.len(), 1);

@@ -111,6 +111,11 @@ impl Supervised {
         Ok(pid)
     }
 
+    /// The pid, if running.
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
     /// Whether the process runs.
     pub fn is_running(&self) -> bool {
         self.child.is_some()

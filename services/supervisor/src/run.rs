@@ -56,6 +56,8 @@ fn deg(x: f64) -> f64 {
 #[derive(Debug, Clone, Copy)]
 struct LastBeat {
     hb: Heartbeat,
+    /// When it arrived.
+    at: Instant,
 }
 
 /// Runs a checked launch plan. Returns the summary JSON.
@@ -210,6 +212,7 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     let started = Instant::now();
     let mut restarts_log: Vec<String> = Vec::new();
     let mut last_data_at = Instant::now();
+    let stale_after = Duration::from_millis(plan.runtime.stale_after_ms);
 
     let inputs: [&dyn Wakeable; 5] = [&align_in, &nav_in, &truth_in, &hb_in, &health_in];
     let end = stage.run(&inputs, |_wake| {
@@ -221,6 +224,10 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
             if r.header.is_end_of_stream() {
                 align_done = true;
                 stream_error |= r.header.flags & HEADER_STREAM_ERROR != 0;
+                if nav_start.is_none() && fault.is_none() {
+                    // The data ended during the alignment: no navigation will come.
+                    publish_mode(Mode::Idle, r.header.imu_seq, None);
+                }
                 continue;
             }
             if nav_start.is_some() || fault.is_some() {
@@ -297,7 +304,33 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
             truth_at_start = truth.iter().find(|t| t.header.imu_seq == want).copied();
         }
         while let Some(hb) = hb_in.receive()? {
-            beats.insert(hb.instance_name().to_string(), LastBeat { hb });
+            beats.insert(
+                hb.instance_name().to_string(),
+                LastBeat {
+                    hb,
+                    at: Instant::now(),
+                },
+            );
+        }
+        // A stage past its start-up whose heartbeat stopped is hung: kill it, so its
+        // restart policy applies (the health stage reports the same, but may itself be the
+        // one that hangs).
+        for c in children.iter() {
+            if let (Some(pid), Some(b)) = (c.pid(), beats.get(&c.plan.name))
+                && b.hb.pid == pid
+                && matches!(
+                    StageState::from_wire(b.hb.state),
+                    Some(StageState::Ready | StageState::Running)
+                )
+                && b.at.elapsed() > stale_after
+            {
+                eprintln!(
+                    "ins: stage {} sent no heartbeat for {} ms; killing it",
+                    c.plan.name,
+                    b.at.elapsed().as_millis()
+                );
+                c.signal(libc::SIGKILL);
+            }
         }
         while let Some(hs) = health_in.receive()? {
             if hs.header.is_end_of_stream() {
@@ -428,7 +461,13 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     // Drain the last heartbeats (final counters) before stopping the children.
     shutdown(&mut children, Duration::from_secs(3));
     while let Ok(Some(hb)) = hb_in.receive() {
-        beats.insert(hb.instance_name().to_string(), LastBeat { hb });
+        beats.insert(
+            hb.instance_name().to_string(),
+            LastBeat {
+                hb,
+                at: Instant::now(),
+            },
+        );
     }
     let _ = cleanup_dead_nodes(&domain);
     if let Err(e) = writer.finish() {

@@ -61,10 +61,14 @@ fn ins(domain: &ins_runtime::Domain, args: &[&str]) -> Command {
     let mut cmd = Command::new(INS);
     // A generous give-up bound: on a loaded 2-core CI machine a stage may be starved for a
     // while, and these tests check that nothing is lost.
-    cmd.args(args)
+    // The same for the heartbeat: a starved stage is not hung. The tests' own --set options
+    // come later and win.
+    cmd.arg(args[0])
         .arg("--set")
         .arg(format!("runtime.domain=\"{}\"", domain.as_str()))
-        .args(["--set", "runtime.lossless_give_up_ms=10000"]);
+        .args(["--set", "runtime.lossless_give_up_ms=10000"])
+        .args(["--set", "runtime.stale_after_ms=10000"])
+        .args(&args[1..]);
     cmd
 }
 
