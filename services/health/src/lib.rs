@@ -55,7 +55,7 @@ pub struct HealthConfig {
     pub imu_timeout_ns: u64,
     /// A stage is stale when its last heartbeat is older than this.
     pub stale_after_ns: u64,
-    /// End-to-end latency (p99 over the window) above this is a problem.
+    /// End-to-end latency (p99 over the window) above this is a problem; 0 disables the check.
     pub latency_limit_ns: u64,
 }
 
@@ -252,7 +252,7 @@ impl HealthMonitor {
             problems |= PROBLEM_IMU_STATUS;
         }
         let (p50, p99) = self.latency_percentiles();
-        if p99 > self.config.latency_limit_ns {
+        if self.config.latency_limit_ns > 0 && p99 > self.config.latency_limit_ns {
             problems |= PROBLEM_LATENCY;
         }
         let level = if problems & (PROBLEM_IMU_STOPPED | PROBLEM_STAGE_STALE) != 0 {

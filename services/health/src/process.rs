@@ -38,7 +38,8 @@ pub struct HealthCli {
     /// A stage is stale when its last heartbeat is older than this [ms].
     #[arg(long, default_value_t = 1500)]
     pub stale_after_ms: u64,
-    /// End-to-end latency limit (p99, driver to navigation) [ms].
+    /// End-to-end latency limit (p99, driver to navigation) [ms]; 0 disables the check (a
+    /// replay as fast as possible queues samples by design).
     #[arg(long, default_value_t = 50.0)]
     pub latency_limit_ms: f64,
     /// Longest wait for the raw IMU publisher [s].

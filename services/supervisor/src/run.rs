@@ -667,6 +667,36 @@ fn print_summary(s: &serde_json::Value) {
             d["height_m"].as_f64().unwrap_or(f64::NAN)
         );
     }
+    if let Some(h) = s.get("health").filter(|v| !v.is_null()) {
+        let level = match h["level"].as_u64() {
+            Some(0) => "ok",
+            Some(1) => "degraded",
+            _ => "fault",
+        };
+        let bits = h["problems"].as_u64().unwrap_or(0) as u32;
+        let names: Vec<&str> = [
+            (ins_messages::PROBLEM_IMU_STOPPED, "imu stopped"),
+            (ins_messages::PROBLEM_STAGE_STALE, "stage stale"),
+            (ins_messages::PROBLEM_IMU_GAPS, "imu gaps"),
+            (ins_messages::PROBLEM_IMU_STATUS, "imu saturated/invalid"),
+            (ins_messages::PROBLEM_DROPPED, "samples dropped"),
+            (ins_messages::PROBLEM_LATENCY, "latency above limit"),
+        ]
+        .iter()
+        .filter(|(b, _)| bits & b != 0)
+        .map(|(_, n)| *n)
+        .collect();
+        println!(
+            "health: {level}{}; end-to-end latency p50 {:.0} us, p99 {:.0} us",
+            if names.is_empty() {
+                String::new()
+            } else {
+                format!(" ({})", names.join(", "))
+            },
+            h["latency_p50_us"].as_f64().unwrap_or(0.0),
+            h["latency_p99_us"].as_f64().unwrap_or(0.0)
+        );
+    }
     println!(
         "samples: read {}, processed {}, dropped {}; rows {}; wall {:.1} s",
         s["samples"]["read"],
@@ -770,6 +800,10 @@ fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String> {
                 "--imu-timeout-ms".into(),
                 plan.mode_plan.imu_stopped_ms.to_string(),
             ]);
+            if plan.speed.is_none() {
+                // As fast as possible, samples wait in the queues by design.
+                a.extend(["--latency-limit-ms".into(), "0".into()]);
+            }
         }
         _ => {}
     }
