@@ -5,7 +5,9 @@ use std::collections::VecDeque;
 
 use ins_driver::ImuRecord;
 use ins_navmath::rotation::{Euler, rotation_vector_to_quat, wrap_pi};
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector2, Vector3};
+
+use crate::{DEGRADED_LATITUDE, HeadingLimitation, Phase, PhaseError, REFUSED_LATITUDE};
 
 /// Roll and pitch from the mean specific force, heading from the mean angular rate once
 /// leveled (`ALGORITHMS.md`, alignment 1 and the analytic version of 3).
@@ -169,4 +171,115 @@ pub(crate) fn propagate(
 pub(crate) fn loop_decay(omega: f64, t: f64) -> f64 {
     let x = omega * t.max(0.0);
     (-x).exp() * (1.0 + x + 0.5 * x * x)
+}
+
+/// The heading limitation at latitude `lat` [rad]: refused near the poles, degraded at high
+/// latitude (`REFUSED_LATITUDE`, `DEGRADED_LATITUDE`).
+pub(crate) fn heading_limitation(lat: f64) -> Option<HeadingLimitation> {
+    if lat.abs() >= REFUSED_LATITUDE {
+        Some(HeadingLimitation::NearPole(lat))
+    } else if lat.abs() > DEGRADED_LATITUDE {
+        Some(HeadingLimitation::HighLatitude(lat))
+    } else {
+        None
+    }
+}
+
+/// Σ and Σ² of the 1-s block horizontal rates in the computed frame and their count, during
+/// fine leveling (the rocking term of the analytic heading).
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct RateBlocks {
+    sum: Vector2<f64>,
+    sum2: Vector2<f64>,
+    n: f64,
+}
+
+impl RateBlocks {
+    /// Adds the mean rate `dtheta / t` of a block, turned into the computed frame by `q`.
+    pub fn add(&mut self, q: &UnitQuaternion<f64>, dtheta: &Vector3<f64>, t: f64) {
+        let r = q * (dtheta / t);
+        let r = Vector2::new(r.x, r.y);
+        self.sum += r;
+        self.sum2 += r.component_mul(&r);
+        self.n += 1.0;
+    }
+
+    /// Angular amplitude of the rocking [rad]: the spread of the 1-s block rates times one
+    /// block. Rocking is followed by the gyros, so it only disturbs the analytic heading,
+    /// whose mean rate it biases by at most its net angle over the averaging time.
+    pub fn rocking_amplitude(&self) -> f64 {
+        let (s, s2, n) = (self.sum, self.sum2, self.n);
+        if n > 2.0 {
+            let var = ((s2 / n) - (s / n).component_mul(&(s / n))).max();
+            var.max(0.0).sqrt() * crate::detector::BLOCK_S
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Estimator state saved at the last two block boundaries, for the roll-back when motion is
+/// detected, with the attitude corrections applied since each.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Rollback<S> {
+    snaps: [S; 2],
+    applied: [Vector3<f64>; 2],
+}
+
+impl<S: Copy> Rollback<S> {
+    /// Both snapshots `s`, nothing applied since.
+    pub fn new(s: S) -> Self {
+        Rollback {
+            snaps: [s; 2],
+            applied: [Vector3::zeros(); 2],
+        }
+    }
+
+    /// Rotation δ applied to the attitude as C ← (I − [δ×]) C (adds δ to φ), recorded.
+    pub fn apply(&mut self, q: &mut UnitQuaternion<f64>, delta: Vector3<f64>) {
+        *q = rotation_vector_to_quat(&(-delta)) * *q;
+        for a in &mut self.applied {
+            *a += delta;
+        }
+    }
+
+    /// At a block boundary: the older snapshot is dropped, the current becomes the older and
+    /// `current` the current.
+    pub fn roll(&mut self, current: S) {
+        self.snaps[0] = self.snaps[1];
+        self.applied[0] = self.applied[1];
+        self.snaps[1] = current;
+        self.applied[1] = Vector3::zeros();
+    }
+
+    /// Undoes on `q` what was applied since the older snapshot (the motion began after it)
+    /// and returns that snapshot.
+    pub fn roll_back(&self, q: &mut UnitQuaternion<f64>) -> S {
+        *q = rotation_vector_to_quat(&self.applied[0]) * *q;
+        self.snaps[0]
+    }
+}
+
+/// What a commanded phase change does (the same protocol for every aligner).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum PhaseChange {
+    /// Back to coarse leveling: start again.
+    Restart,
+    /// Coarse → fine leveling.
+    StartFine,
+    /// Fine leveling → gyrocompassing.
+    StartGyrocompass,
+    /// Already in the phase.
+    Stay,
+}
+
+/// The change from phase `from` to `to`, or the order error.
+pub(crate) fn phase_change(from: Phase, to: Phase) -> Result<PhaseChange, PhaseError> {
+    match (from, to) {
+        (_, Phase::CoarseLeveling) => Ok(PhaseChange::Restart),
+        (Phase::CoarseLeveling, Phase::FineLeveling) => Ok(PhaseChange::StartFine),
+        (Phase::FineLeveling, Phase::Gyrocompassing) => Ok(PhaseChange::StartGyrocompass),
+        (a, b) if a == b => Ok(PhaseChange::Stay),
+        (from, to) => Err(PhaseError::Order { from, to }),
+    }
 }

@@ -4,54 +4,19 @@
 
 mod common;
 
-use common::{limits, simulate, tilt_error};
+use common::{
+    DEG_PER_H, UG, assert_drive_off_reported_and_kept, bias_limits, limits, print_phase_ends,
+    read_lasergyro, simulate, stationary, tilt_error,
+};
 use ins_alignment::{
     ALIGNER_NAMES, AlignmentConfig, AlignmentOutcome, HeadingLimitation, KalmanAligner, Phase,
     PhaseError, Site, aligner_by_name, run_default_alignment_with,
 };
+use ins_driver::ImuRecord;
 use ins_driver::sensor::Grade;
-use ins_driver::{Format, ImuRecord, Replay, ReplayConfig};
-use ins_navmath::earth::{EARTH_RATE, Ellipsoid, earth_rate_n};
+use ins_navmath::earth::EARTH_RATE;
 use ins_navmath::rotation::{Euler, wrap_pi};
 use nalgebra::Vector3;
-
-const DEG_PER_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
-const UG: f64 = 9.80665e-6;
-
-/// Stationary increments: ω_ib^b = C_n^b ω_ie^n, f^b = C_n^b [0, 0, g], plus constant biases;
-/// after `move_at` s (if any) the vehicle accelerates forward at 0.5 m/s².
-fn stationary(
-    site: &Site,
-    att: &Euler,
-    gyro_bias: Vector3<f64>,
-    accel_bias: Vector3<f64>,
-    seconds: f64,
-    dt: f64,
-    move_at: Option<f64>,
-) -> Vec<ImuRecord> {
-    let c_nb = att.to_dcm().transpose();
-    let g = Ellipsoid::WGS84.normal_gravity(site.latitude, site.height);
-    let w = c_nb * earth_rate_n(site.latitude) + gyro_bias;
-    let f = c_nb * Vector3::new(0.0, 0.0, g) + accel_bias;
-    let n = (seconds / dt).round() as u64;
-    (1..=n)
-        .map(|k| {
-            let t = k as f64 * dt;
-            let a = match move_at {
-                Some(t0) if t > t0 => Vector3::new(0.0, 0.5, 0.0),
-                _ => Vector3::zeros(),
-            };
-            ImuRecord {
-                seq: k - 1,
-                t_ns: (t * 1e9).round() as i64,
-                dt,
-                dtheta: (w * dt).into(),
-                dv: ((f + a) * dt).into(),
-                status: 0,
-            }
-        })
-        .collect()
-}
 
 fn align<I: IntoIterator<Item = ImuRecord>>(
     samples: I,
@@ -91,14 +56,7 @@ fn constant_bias_grid_meets_the_limits() {
         assert_eq!(out.last.phase, Phase::Gyrocompassing);
         let est = out.last.euler;
         // Physics limits: biases projected on the navigation frame (as the loop's grid test).
-        let c = truth.to_dcm();
-        let g = Ellipsoid::WGS84.normal_gravity(site.latitude, site.height);
-        let da_n = c * accel_b;
-        let dw_n = c * gyro_b;
-        let tilt_limit = 1.2 * da_n.xy().norm() / g;
-        let u_cos = EARTH_RATE * site.latitude.cos();
-        let head_limit =
-            1.2 * (dw_n.x.abs() / u_cos + site.latitude.tan().abs() * da_n.x.abs() / g);
+        let (tilt_limit, head_limit) = bias_limits(&site, &truth, &gyro_b, &accel_b);
         let tilt = tilt_error(&est, &truth);
         let head = wrap_pi(est.heading - truth.heading).abs();
         worst_tilt = worst_tilt.max(tilt / tilt_limit);
@@ -211,16 +169,9 @@ fn tactical_grade_has_an_honest_larger_sigma() {
     }
 }
 
-const FILE: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../../../shared/data/psins-lasergyro/lasergyro.imu"
-);
-
 #[test]
 fn lasergyro_recording_gives_the_reference_heading() {
-    let replay =
-        Replay::open(FILE, Format::Psins, ReplayConfig::default()).expect("open lasergyro.imu");
-    let data: Vec<ImuRecord> = replay.map(|r| r.expect("valid sample")).collect();
+    let data = read_lasergyro();
     let site = Site::from_degrees(34.246048, 108.909664, 380.0);
     let out = align(data, site, AlignmentConfig::default());
     assert!(
@@ -228,18 +179,7 @@ fn lasergyro_recording_gives_the_reference_heading() {
         "rocking reported as motion: {:?}",
         out.last.motion
     );
-    for r in &out.phase_ends {
-        println!(
-            "{:?} t={:.1} r={:.3} p={:.3} h={:.3} 1σ={:.3}° conv={}",
-            r.phase,
-            r.t,
-            r.euler.roll.to_degrees(),
-            r.euler.pitch.to_degrees(),
-            r.euler.heading.to_degrees(),
-            r.sigma[2].to_degrees(),
-            r.converged
-        );
-    }
+    print_phase_ends(&out);
     let h = out.last.euler.heading.to_degrees();
     // Reference 90.6° ± 0.3° (README of the data: three tools give 90.56°–90.79°).
     assert!((h - 90.6).abs() <= 0.3, "heading {h}°");
@@ -299,22 +239,7 @@ fn drive_off_is_reported_and_not_absorbed() {
     let cfg = AlignmentConfig::default();
     let parked = align(data[..(start / 0.01) as usize].iter().copied(), site, cfg);
     let out = align(data, site, cfg);
-    let t = out.motion_at.expect("drive-off not reported");
-    println!("motion at {t:.2} s: {}", out.last.motion.unwrap());
-    assert!(t > start && t <= start + 2.0, "reported at {t}");
-    assert_eq!(out.last.phase, Phase::Gyrocompassing);
-    let dh = wrap_pi(out.last.euler.heading - parked.last.euler.heading).abs();
-    assert!(
-        dh < 0.1 * parked.last.sigma[2],
-        "heading moved by {}°",
-        dh.to_degrees()
-    );
-    let dp = (out.last.euler.pitch - parked.last.euler.pitch).abs();
-    assert!(
-        dp < 0.1 * parked.last.sigma[1],
-        "pitch moved by {}\"",
-        dp.to_degrees() * 3600.0
-    );
+    assert_drive_off_reported_and_kept(&out, &parked, start);
 }
 
 #[test]

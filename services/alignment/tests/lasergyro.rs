@@ -1,23 +1,14 @@
 //! The real laser-gyro recording of a rocking parked vehicle (PSINS sample data).
 
+mod common;
+
+use common::{print_phase_ends, read_lasergyro};
 use ins_alignment::{Site, naive_average_attitude, run_default_alignment};
-use ins_driver::{Format, ImuRecord, Replay, ReplayConfig};
 use ins_navmath::rotation::wrap_pi;
-
-const FILE: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../../../shared/data/psins-lasergyro/lasergyro.imu"
-);
-
-fn read() -> Vec<ImuRecord> {
-    let replay =
-        Replay::open(FILE, Format::Psins, ReplayConfig::default()).expect("open lasergyro.imu");
-    replay.map(|r| r.expect("valid sample")).collect()
-}
 
 #[test]
 fn averaging_the_first_minute_is_several_degrees_off() {
-    let data = read();
+    let data = read_lasergyro();
     // 100 Hz: the first minute is 6000 samples.
     let minute = &data[..6000];
     assert!((minute[5999].t() - minute[0].t() - 59.99).abs() < 0.02);
@@ -36,7 +27,7 @@ fn averaging_the_first_minute_is_several_degrees_off() {
 
 #[test]
 fn default_alignment_finds_the_reference_heading_and_averaging_does_not() {
-    let data = read();
+    let data = read_lasergyro();
     // Site from the README (the header's heading is not used).
     let site = Site::from_degrees(34.246048, 108.909664, 380.0);
     let out = run_default_alignment(data.iter().copied(), site).expect("samples");
@@ -46,18 +37,7 @@ fn default_alignment_finds_the_reference_heading_and_averaging_does_not() {
         out.last.motion
     );
     let h = out.last.euler.heading.to_degrees();
-    for r in &out.phase_ends {
-        println!(
-            "{:?} t={:.1} r={:.3} p={:.3} h={:.3} 1σ={:.3}° conv={}",
-            r.phase,
-            r.t,
-            r.euler.roll.to_degrees(),
-            r.euler.pitch.to_degrees(),
-            r.euler.heading.to_degrees(),
-            r.sigma[2].to_degrees(),
-            r.converged
-        );
-    }
+    print_phase_ends(&out);
     for minutes in [3usize, 5, 10, 20] {
         let n = minutes * 6000;
         let o = run_default_alignment(data[..n].iter().copied(), site).unwrap();

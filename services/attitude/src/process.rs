@@ -7,6 +7,8 @@ use clap::{Parser, ValueEnum};
 use ins_messages::topics::{AttitudeTopic, CorrectedImuTopic, ModeCommandTopic, NavigationTopic};
 use ins_messages::{StageId, StageState};
 use ins_navigation::process::MechanizationArg;
+pub use ins_navigation::shared::ProcessError;
+use ins_navigation::shared::offer_own_history;
 use ins_navmath::{ConingOrder, StrapdownConfig};
 use ins_runtime::{Flow, RunEnd, Stage, StageArgs};
 
@@ -74,20 +76,6 @@ pub struct Cli {
     pub restore_timeout_ms: u64,
 }
 
-/// Why the process stopped with an error.
-#[derive(Debug, thiserror::Error)]
-pub enum ProcessError {
-    /// Creating the node or a port failed.
-    #[error(transparent)]
-    Setup(#[from] ins_runtime::SetupError),
-    /// An input did not connect.
-    #[error("connecting the inputs: {0}")]
-    Connect(#[from] ins_runtime::ReceiveError),
-    /// The event loop or the stage logic failed.
-    #[error(transparent)]
-    Run(#[from] ins_runtime::RunError),
-}
-
 /// The feedback did not come in time.
 #[derive(Debug, thiserror::Error)]
 #[error(
@@ -123,14 +111,7 @@ pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
         feedback_lag: cli.feedback_lag as usize,
         ..AttitudeOptions::default()
     });
-    {
-        // The previous instance's last sample, if it is still there (history 1). Our own
-        // publisher has sent nothing yet, so whatever arrives is the predecessor's.
-        let own = stage.subscriber::<AttitudeTopic>()?;
-        while let Some(s) = own.receive()? {
-            logic.offer_restore(s);
-        }
-    }
+    offer_own_history::<AttitudeTopic>(&stage, |s| logic.offer_restore(s))?;
     stage.set_state(StageState::Ready);
 
     let feedback_timeout = Duration::from_millis(cli.feedback_timeout_ms);

@@ -17,13 +17,13 @@
 use std::collections::VecDeque;
 
 use ins_messages::{
-    AttitudeSample, CMD_HAS_INITIAL_STATE, CorrectedImu, HEADER_END_OF_STREAM, HEADER_STREAM_ERROR,
-    Header, IMU_INVALID, Mode, ModeCommand, NavSolution,
+    AttitudeSample, CorrectedImu, HEADER_END_OF_STREAM, HEADER_STREAM_ERROR, Header, IMU_INVALID,
+    Mode, ModeCommand, NavSolution,
 };
-use ins_navmath::{
-    AttitudeUpdate, FrameRatePredictor, InitError, InitialState, NavigationUpdate, StrapdownConfig,
-};
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+pub use ins_navigation::shared::StageError;
+use ins_navigation::shared::{NavigateStart as Start, quat};
+use ins_navmath::{AttitudeUpdate, FrameRatePredictor, NavigationUpdate, StrapdownConfig};
+use nalgebra::Vector3;
 
 /// Options of the stage logic.
 #[derive(Debug, Clone, Copy)]
@@ -72,30 +72,6 @@ pub enum Progress {
     Finished,
 }
 
-/// Errors of the stage logic that stop the stage.
-#[derive(Debug, thiserror::Error)]
-pub enum StageError {
-    /// The Navigate command's initial state cannot start the mechanization.
-    #[error(
-        "the Navigate command {command_id} (first sample {imu_seq}) has an unusable initial state: {source}"
-    )]
-    BadInitialState {
-        /// The command.
-        command_id: u64,
-        /// Its first sample.
-        imu_seq: u64,
-        /// Why.
-        source: InitError,
-    },
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Start {
-    imu_seq: u64,
-    command_id: u64,
-    init: InitialState,
-}
-
 /// The attitude stage: a plain struct fed with the inputs' samples.
 #[derive(Debug)]
 pub struct AttitudeStage {
@@ -116,10 +92,6 @@ pub struct AttitudeStage {
     errors: u64,
     logged_bad_sample: bool,
     logged_bad_feedback: bool,
-}
-
-fn quat(a: &[f64; 4]) -> UnitQuaternion<f64> {
-    UnitQuaternion::new_normalize(Quaternion::new(a[0], a[1], a[2], a[3]))
 }
 
 fn seconds(ns: i64) -> f64 {
@@ -182,25 +154,9 @@ impl AttitudeStage {
             // The alignment ended (or failed) without navigation.
             self.no_navigation = true;
         }
-        if self.start.is_some()
-            || Mode::from_wire(cmd.mode) != Some(Mode::Navigate)
-            || cmd.flags & CMD_HAS_INITIAL_STATE == 0
-        {
-            return;
+        if self.start.is_none() {
+            self.start = Start::from_command(cmd);
         }
-        self.start = Some(Start {
-            imu_seq: cmd.header.imu_seq,
-            command_id: cmd.command_id,
-            init: InitialState {
-                t: 0.0,
-                lat: cmd.position[0],
-                lon: cmd.position[1],
-                h: cmd.position[2],
-                v_enu: Vector3::from(cmd.vel_enu),
-                q_bn: quat(&cmd.q_bn),
-                wander_angle: 0.0,
-            },
-        });
     }
 
     /// Takes a navigation solution (the feedback; also what a restarted stage resumes from

@@ -10,9 +10,11 @@
 //! - [`state`]: the navigation state in `NavSolution::state` (layout and version);
 //! - [`stage`]: the stage logic without IPC ([`NavigationStage`]): start at the Navigate
 //!   command, height-aiding watermark, gaps, restart;
-//! - [`process`]: the process wiring over `ins-runtime` and its command line.
+//! - [`process`]: the process wiring over `ins-runtime` and its command line;
+//! - [`shared`]: what the attitude stage (`ins-attitude`) shares with this one.
 
 pub mod process;
+pub mod shared;
 pub mod stage;
 pub mod state;
 

@@ -3,17 +3,9 @@
 use std::process::ExitCode;
 
 use clap::Parser;
-use ins_navigation::process::{Cli, ProcessError, run};
+use ins_navigation::process::{Cli, run};
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match run(&cli) {
-        Ok(_) | Err(ProcessError::Connect(ins_runtime::ReceiveError::Interrupted)) => {
-            ExitCode::SUCCESS
-        }
-        Err(e) => {
-            eprintln!("ins-navigation: {e}");
-            ExitCode::from(1)
-        }
-    }
+    ins_navigation::shared::exit_code("ins-navigation", run(&cli))
 }

@@ -9,6 +9,8 @@ use ins_messages::topics::{AttitudeTopic, HeightAidingTopic, ModeCommandTopic, N
 use ins_navmath::{Mechanization, StrapdownConfig};
 use ins_runtime::{Flow, Input, RunEnd, Stage, StageArgs, Wakeable};
 
+pub use crate::shared::ProcessError;
+use crate::shared::offer_own_history;
 use crate::stage::{NavigationOptions, NavigationStage, Progress};
 
 /// Mechanization frame on the command line.
@@ -68,23 +70,6 @@ pub struct Cli {
     pub restore_timeout_ms: u64,
 }
 
-/// Why the process stopped with an error.
-#[derive(Debug, thiserror::Error)]
-pub enum ProcessError {
-    /// Creating the node or a port failed.
-    #[error(transparent)]
-    Setup(#[from] ins_runtime::SetupError),
-    /// An input did not connect.
-    #[error("connecting the inputs: {0}")]
-    Connect(#[from] ins_runtime::ReceiveError),
-    /// The event loop or the stage logic failed.
-    #[error(transparent)]
-    Run(#[from] ins_runtime::RunError),
-    /// A bad option value.
-    #[error("{0}")]
-    Option(String),
-}
-
 fn receive_into<T: ins_messages::Topic>(
     input: &Input<T>,
     mut accept: impl FnMut() -> bool,
@@ -137,14 +122,7 @@ pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
         baro: cli.baro,
         ..NavigationOptions::default()
     });
-    {
-        // The previous instance's last solution, if it is still there (history 1). Our own
-        // publisher has sent nothing yet, so whatever arrives is the predecessor's.
-        let own = stage.subscriber::<NavigationTopic>()?;
-        while let Some(sol) = own.receive().map_err(ProcessError::Connect)? {
-            logic.offer_restore(sol);
-        }
-    }
+    offer_own_history::<NavigationTopic>(&stage, |sol| logic.offer_restore(sol))?;
     stage.set_state(ins_messages::StageState::Ready);
 
     let mut inputs: Vec<&dyn Wakeable> = vec![&attitude, &commands];

@@ -16,13 +16,14 @@
 use std::collections::VecDeque;
 
 use ins_messages::{
-    AttitudeSample, CMD_HAS_INITIAL_STATE, HEADER_END_OF_STREAM, HEADER_STREAM_ERROR, Header,
-    HeightAiding, Mode, ModeCommand, NAV_HEIGHT_AIDED, NAV_HEIGHT_HELD, NAV_INPUT_DEGRADED,
-    NAV_RESTORED, NavSolution,
+    AttitudeSample, HEADER_END_OF_STREAM, HEADER_STREAM_ERROR, Header, HeightAiding, Mode,
+    ModeCommand, NAV_HEIGHT_AIDED, NAV_HEIGHT_HELD, NAV_INPUT_DEGRADED, NAV_RESTORED, NavSolution,
 };
-use ins_navmath::{HeightMode, InitError, InitialState, NavigationUpdate, StrapdownConfig};
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use ins_navmath::{HeightMode, NavigationUpdate, StrapdownConfig};
+use nalgebra::Vector3;
 
+pub use crate::shared::StageError;
+use crate::shared::{NavigateStart as Start, quat};
 use crate::state;
 
 /// Options of the stage logic.
@@ -70,30 +71,6 @@ pub enum Progress {
     Finished,
 }
 
-/// Errors of the stage logic that stop the stage.
-#[derive(Debug, thiserror::Error)]
-pub enum StageError {
-    /// The Navigate command's initial state cannot start the mechanization.
-    #[error(
-        "the Navigate command {command_id} (first sample {imu_seq}) has an unusable initial state: {source}"
-    )]
-    BadInitialState {
-        /// The command.
-        command_id: u64,
-        /// Its first sample.
-        imu_seq: u64,
-        /// Why.
-        source: InitError,
-    },
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Start {
-    imu_seq: u64,
-    command_id: u64,
-    init: InitialState,
-}
-
 /// The navigation stage: a plain struct fed with the inputs' samples.
 #[derive(Debug)]
 pub struct NavigationStage {
@@ -111,10 +88,6 @@ pub struct NavigationStage {
     logged_bad_sample: bool,
     logged_bad_aiding: bool,
     dropped_aiding: u64,
-}
-
-fn quat(a: &[f64; 4]) -> UnitQuaternion<f64> {
-    UnitQuaternion::new_normalize(Quaternion::new(a[0], a[1], a[2], a[3]))
 }
 
 impl NavigationStage {
@@ -166,25 +139,9 @@ impl NavigationStage {
     /// stage at its `header.imu_seq`; others are ignored (the stage navigates until its input
     /// ends).
     pub fn on_command(&mut self, cmd: &ModeCommand) {
-        if self.start.is_some()
-            || Mode::from_wire(cmd.mode) != Some(Mode::Navigate)
-            || cmd.flags & CMD_HAS_INITIAL_STATE == 0
-        {
-            return;
+        if self.start.is_none() {
+            self.start = Start::from_command(cmd);
         }
-        self.start = Some(Start {
-            imu_seq: cmd.header.imu_seq,
-            command_id: cmd.command_id,
-            init: InitialState {
-                t: 0.0,
-                lat: cmd.position[0],
-                lon: cmd.position[1],
-                h: cmd.position[2],
-                v_enu: Vector3::from(cmd.vel_enu),
-                q_bn: quat(&cmd.q_bn),
-                wander_angle: 0.0,
-            },
-        });
     }
 
     /// Offers the last solution of a previous instance (history of the own topic) to resume
@@ -363,6 +320,7 @@ impl NavigationStage {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ins_messages::CMD_HAS_INITIAL_STATE;
 
     fn command(start: u64) -> ModeCommand {
         ModeCommand {

@@ -27,6 +27,26 @@ use crate::strapdown::{
     Mechanization, StepError, StrapdownConfig, quat_from_array, quat_to_array, rz,
 };
 
+/// Checks the IMU increments Δθ, Δv and the interval `dt` of a step at solution time `t`.
+pub(crate) fn check_increments(
+    t: f64,
+    dtheta: &Vector3<f64>,
+    dv: &Vector3<f64>,
+    dt: f64,
+) -> Result<(), StepError> {
+    if !(dtheta.iter().chain(dv.iter()).all(|x| x.is_finite())) {
+        return Err(StepError::NonFiniteIncrement {
+            t,
+            dtheta: (*dtheta).into(),
+            dv: (*dv).into(),
+        });
+    }
+    if !(dt.is_finite() && dt > 0.0) {
+        return Err(StepError::InvalidInterval { t, dt });
+    }
+    Ok(())
+}
+
 /// State of the attitude half, plain `f64` data. Quaternions are `[w, x, y, z]`; `n` is the
 /// mechanization frame (ENU or wander).
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
@@ -111,16 +131,7 @@ impl AttitudeUpdate {
         omega_in_n: Vector3<f64>,
     ) -> Result<Vector3<f64>, StepError> {
         let st = self.state;
-        if !(dtheta.iter().chain(dv.iter()).all(|x| x.is_finite())) {
-            return Err(StepError::NonFiniteIncrement {
-                t: st.t,
-                dtheta: dtheta.into(),
-                dv: dv.into(),
-            });
-        }
-        if !(dt.is_finite() && dt > 0.0) {
-            return Err(StepError::InvalidInterval { t: st.t, dt });
-        }
+        check_increments(st.t, &dtheta, &dv, dt)?;
         if !omega_in_n.iter().all(|x| x.is_finite()) {
             return Err(StepError::NonFiniteFrameRate {
                 t: st.t,

@@ -27,7 +27,9 @@
 //! aided (or initial) value with zero vertical velocity and [`HeightMode::Held`] is reported.
 
 use crate::earth::{Ellipsoid, GravityModel};
-use crate::halves::{AttitudeState, AttitudeUpdate, NavigationState, NavigationUpdate};
+use crate::halves::{
+    AttitudeState, AttitudeUpdate, NavigationState, NavigationUpdate, check_increments,
+};
 use crate::rotation::{Euler, wrap_pi};
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 
@@ -246,9 +248,13 @@ pub enum AidingError {
 }
 
 /// The strapdown mechanization: a plain struct stepped with IMU increments.
+///
+/// It is the zero-lag composition of the two halves ([`AttitudeUpdate`], [`NavigationUpdate`]);
+/// `state` is their joined state, kept up to date for [`Strapdown::state`].
 #[derive(Debug, Clone)]
 pub struct Strapdown {
-    config: StrapdownConfig,
+    att: AttitudeUpdate,
+    nav: NavigationUpdate,
     state: NavState,
 }
 
@@ -267,18 +273,7 @@ pub(crate) fn rz(a: f64) -> UnitQuaternion<f64> {
     UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a)
 }
 
-impl Strapdown {
-    /// Starts the mechanization from an initial solution.
-    pub fn new(config: StrapdownConfig, init: &InitialState) -> Result<Self, InitError> {
-        let nav = NavigationUpdate::new(config, init)?;
-        let q_bn = NavigationUpdate::initial_attitude(&config, init);
-        let att = AttitudeUpdate::new(config.coning, init.t, &q_bn);
-        Ok(Self {
-            config,
-            state: Self::join(att.state(), nav.state()),
-        })
-    }
-
+impl NavState {
     /// The state of the two halves joined.
     fn join(a: &AttitudeState, n: &NavigationState) -> NavState {
         NavState {
@@ -302,43 +297,66 @@ impl Strapdown {
     }
 
     /// The attitude half of the state.
-    pub fn attitude_state(&self) -> AttitudeState {
-        let s = &self.state;
+    fn attitude(&self) -> AttitudeState {
         AttitudeState {
-            t: s.t,
-            q_bn: s.q_bn,
-            prev_dtheta: s.prev_dtheta,
-            prev_dv: s.prev_dv,
-            prev2_dtheta: s.prev2_dtheta,
-            prev2_dv: s.prev2_dv,
-            n_prev: s.n_prev,
+            t: self.t,
+            q_bn: self.q_bn,
+            prev_dtheta: self.prev_dtheta,
+            prev_dv: self.prev_dv,
+            prev2_dtheta: self.prev2_dtheta,
+            prev2_dv: self.prev2_dv,
+            n_prev: self.n_prev,
         }
     }
 
     /// The navigation half of the state.
-    pub fn navigation_state(&self) -> NavigationState {
-        let s = &self.state;
+    fn navigation(&self) -> NavigationState {
         NavigationState {
-            t: s.t,
-            q_en: s.q_en,
-            v_n: s.v_n,
-            h: s.h,
-            prev_dv_n: s.prev_dv_n,
-            vert_accel_corr: s.vert_accel_corr,
-            h_aid: s.h_aid,
-            t_aid: s.t_aid,
-            h_hold: s.h_hold,
-            height_held: s.height_held,
+            t: self.t,
+            q_en: self.q_en,
+            v_n: self.v_n,
+            h: self.h,
+            prev_dv_n: self.prev_dv_n,
+            vert_accel_corr: self.vert_accel_corr,
+            h_aid: self.h_aid,
+            t_aid: self.t_aid,
+            h_hold: self.h_hold,
+            height_held: self.height_held,
         }
     }
+}
 
-    fn navigation(&self) -> NavigationUpdate {
-        NavigationUpdate::from_state(self.config, self.navigation_state())
+impl Strapdown {
+    /// Starts the mechanization from an initial solution.
+    pub fn new(config: StrapdownConfig, init: &InitialState) -> Result<Self, InitError> {
+        let nav = NavigationUpdate::new(config, init)?;
+        let q_bn = NavigationUpdate::initial_attitude(&config, init);
+        let att = AttitudeUpdate::new(config.coning, init.t, &q_bn);
+        Ok(Self::from_halves(att, nav))
+    }
+
+    fn from_halves(att: AttitudeUpdate, nav: NavigationUpdate) -> Self {
+        let state = NavState::join(att.state(), nav.state());
+        Self { att, nav, state }
+    }
+
+    /// The attitude half of the state.
+    pub fn attitude_state(&self) -> AttitudeState {
+        *self.att.state()
+    }
+
+    /// The navigation half of the state.
+    pub fn navigation_state(&self) -> NavigationState {
+        *self.nav.state()
     }
 
     /// Resumes from a saved state (bit-exact continuation with the same config).
     pub fn from_state(config: StrapdownConfig, state: NavState) -> Self {
-        Self { config, state }
+        Self {
+            att: AttitudeUpdate::from_state(config.coning, state.attitude()),
+            nav: NavigationUpdate::from_state(config, state.navigation()),
+            state,
+        }
     }
 
     /// The complete internal state.
@@ -348,15 +366,14 @@ impl Strapdown {
 
     /// The configuration.
     pub fn config(&self) -> &StrapdownConfig {
-        &self.config
+        self.nav.config()
     }
 
     /// Feeds an external (barometric) height [m] valid at the current solution time; it damps
     /// the vertical channel for the next steps until it is older than the aiding timeout.
     pub fn aid_height(&mut self, h: f64) -> Result<(), AidingError> {
-        let mut nav = self.navigation();
-        nav.aid_height(h)?;
-        self.state = Self::join(&self.attitude_state(), nav.state());
+        self.nav.aid_height(h)?;
+        self.state = NavState::join(self.att.state(), self.nav.state());
         Ok(())
     }
 
@@ -364,7 +381,7 @@ impl Strapdown {
     /// (see the module docs for the wander-frame curvature matrix).
     #[cfg(test)]
     fn frame_rate(&self, b: &Matrix3<f64>, h: f64, v: &Vector3<f64>) -> Vector3<f64> {
-        self.navigation().transport_rate(b, h, v)
+        self.nav.transport_rate(b, h, v)
     }
 
     /// One mechanization step with the increments Δθ [rad] and Δv [m/s] over `dt` [s]
@@ -378,30 +395,19 @@ impl Strapdown {
         dv: Vector3<f64>,
         dt: f64,
     ) -> Result<(), StepError> {
-        let st = self.state;
-        if !(dtheta.iter().chain(dv.iter()).all(|x| x.is_finite())) {
-            return Err(StepError::NonFiniteIncrement {
-                t: st.t,
-                dtheta: dtheta.into(),
-                dv: dv.into(),
-            });
-        }
-        if !(dt.is_finite() && dt > 0.0) {
-            return Err(StepError::InvalidInterval { t: st.t, dt });
-        }
-        let mut nav = self.navigation();
+        check_increments(self.state.t, &dtheta, &dv, dt)?;
+        let mut nav = self.nav.clone();
         let omega_in_n = nav.frame_rate_mid(dt)?;
-        let mut att = AttitudeUpdate::from_state(self.config.coning, self.attitude_state());
+        let mut att = self.att.clone();
         let dv_sf_n = att.step(dtheta, dv, dt, omega_in_n)?;
         nav.step(dv_sf_n, dt)?;
-        self.state = Self::join(att.state(), nav.state());
+        *self = Self::from_halves(att, nav);
         Ok(())
     }
 
+    #[cfg(test)]
     fn b(&self) -> Matrix3<f64> {
-        quat_from_array(&self.state.q_en)
-            .to_rotation_matrix()
-            .into_inner()
+        self.nav.c_en()
     }
 
     /// Solution time [s].
@@ -411,65 +417,52 @@ impl Strapdown {
 
     /// Geodetic latitude [rad].
     pub fn lat(&self) -> f64 {
-        let b = self.b();
-        b[(2, 2)].atan2(b[(0, 2)].hypot(b[(1, 2)]))
+        self.nav.lat()
     }
 
     /// Longitude [rad] in (−π, π] (arbitrary exactly at a pole).
     pub fn lon(&self) -> f64 {
-        let b = self.b();
-        b[(2, 1)].atan2(b[(2, 0)])
+        self.nav.lon()
     }
 
     /// Height above the ellipsoid [m].
     pub fn h(&self) -> f64 {
-        self.state.h
+        self.nav.h()
     }
 
     /// Wander angle ε [rad] (≈ 0 for local level; undefined exactly at a pole).
     pub fn wander_angle(&self) -> f64 {
-        let b = self.b();
-        b[(0, 2)].atan2(b[(1, 2)])
+        self.nav.wander_angle()
     }
 
     /// C_e^n: earth to navigation (ENU or wander) frame.
     pub fn c_en(&self) -> Matrix3<f64> {
-        self.b()
+        self.nav.c_en()
     }
 
     /// ECEF position [m].
     pub fn position_ecef(&self) -> Vector3<f64> {
-        let b = self.b();
-        let up = Vector3::new(b[(2, 0)], b[(2, 1)], b[(2, 2)]);
-        let ell = &self.config.ellipsoid;
-        let s = up.z;
-        let (_, r_n) = ell.radii(s.clamp(-1.0, 1.0).asin());
-        // geodetic_to_ecef written with the up vector, so no longitude is needed at the poles.
-        Vector3::new(
-            (r_n + self.state.h) * up.x,
-            (r_n + self.state.h) * up.y,
-            (r_n * (1.0 - ell.e2()) + self.state.h) * up.z,
-        )
+        self.nav.position_ecef()
     }
 
     /// Velocity in the navigation frame (ENU or wander) [m/s].
     pub fn v_n(&self) -> Vector3<f64> {
-        Vector3::from(self.state.v_n)
+        self.nav.v_n()
     }
 
     /// Velocity relative to the earth in ENU [m/s].
     pub fn v_enu(&self) -> Vector3<f64> {
-        rz(self.wander_angle()) * self.v_n()
+        self.nav.v_enu()
     }
 
     /// Attitude relative to the navigation frame (ENU or wander).
     pub fn q_bn_nav(&self) -> UnitQuaternion<f64> {
-        quat_from_array(&self.state.q_bn)
+        self.att.q_bn()
     }
 
     /// Attitude q_b^n relative to ENU (C_b^ENU = Rz(ε) C_b^w).
     pub fn q_bn(&self) -> UnitQuaternion<f64> {
-        rz(self.wander_angle()) * self.q_bn_nav()
+        self.nav.attitude_to_enu(&self.q_bn_nav())
     }
 
     /// Roll, pitch and true heading.
@@ -499,11 +492,7 @@ impl Strapdown {
 
     /// How the height is currently obtained.
     pub fn height_mode(&self) -> HeightMode {
-        if self.state.height_held != 0.0 {
-            HeightMode::Held
-        } else {
-            HeightMode::Aided
-        }
+        self.nav.height_mode()
     }
 
     /// A snapshot of the solution.

@@ -14,11 +14,11 @@
 //! N_g/(Ω√T_fine), times the loop's decay e^{−ωt}(1 + ωt + (ωt)²/2).
 #![allow(dead_code)]
 
-use ins_alignment::{AlignmentConfig, Site, loop_gains};
+use ins_alignment::{AlignmentConfig, AlignmentOutcome, Phase, Site, loop_gains};
 use ins_driver::sensor::{Grade, ImuErrors, arw_to_density, vrw_to_density};
-use ins_driver::{ImuRecord, SimConfig, Simulator};
-use ins_navmath::earth::{EARTH_RATE, Ellipsoid};
-use ins_navmath::rotation::Euler;
+use ins_driver::{Format, ImuRecord, Replay, ReplayConfig, SimConfig, Simulator};
+use ins_navmath::earth::{EARTH_RATE, Ellipsoid, earth_rate_n};
+use ins_navmath::rotation::{Euler, wrap_pi};
 use nalgebra::{Matrix3, Vector3};
 
 /// Stationary variance per unit noise density of (b₀s² + b₁s + b₂)/(s³ + a₁s² + a₂s + a₃).
@@ -151,5 +151,118 @@ pub fn limits(
                 + lat.tan().abs() * run.df_n.x.abs() / g
                 + g2 / g3 * run.dw_n.z.abs()),
         heading_noise: 3.0 * heading_var.sqrt() + 3.0 * start,
+    }
+}
+
+/// 1°/h [rad/s].
+pub const DEG_PER_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
+/// 1 µg [m/s²].
+pub const UG: f64 = 9.80665e-6;
+
+/// The PSINS laser-gyro recording of a rocking parked vehicle.
+pub const LASERGYRO_FILE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../../shared/data/psins-lasergyro/lasergyro.imu"
+);
+
+/// All samples of [`LASERGYRO_FILE`].
+pub fn read_lasergyro() -> Vec<ImuRecord> {
+    let replay = Replay::open(LASERGYRO_FILE, Format::Psins, ReplayConfig::default())
+        .expect("open lasergyro.imu");
+    replay.map(|r| r.expect("valid sample")).collect()
+}
+
+/// Stationary increments: ω_ib^b = C_n^b ω_ie^n, f^b = C_n^b [0, 0, g], plus constant biases
+/// (exact closed form); after `move_at` s (if any) the vehicle accelerates forward at 0.5 m/s².
+pub fn stationary(
+    site: &Site,
+    att: &Euler,
+    gyro_bias: Vector3<f64>,
+    accel_bias: Vector3<f64>,
+    seconds: f64,
+    dt: f64,
+    move_at: Option<f64>,
+) -> Vec<ImuRecord> {
+    let c_nb = att.to_dcm().transpose();
+    let g = Ellipsoid::WGS84.normal_gravity(site.latitude, site.height);
+    let w = c_nb * earth_rate_n(site.latitude) + gyro_bias;
+    let f = c_nb * Vector3::new(0.0, 0.0, g) + accel_bias;
+    let n = (seconds / dt).round() as u64;
+    (1..=n)
+        .map(|k| {
+            let t = k as f64 * dt;
+            let a = match move_at {
+                Some(t0) if t > t0 => Vector3::new(0.0, 0.5, 0.0),
+                _ => Vector3::zeros(),
+            };
+            ImuRecord {
+                seq: k - 1,
+                t_ns: (t * 1e9).round() as i64,
+                dt,
+                dtheta: (w * dt).into(),
+                dv: ((f + a) * dt).into(),
+                status: 0,
+            }
+        })
+        .collect()
+}
+
+/// Physics limits (`ALGORITHMS.md`) for constant biases, projected on the navigation frame and
+/// with a 20 % margin: (tilt [rad], heading [rad]). Heading: δω_E/(U cos φ), plus the
+/// tan φ·δa_E/g coupling of the tilt on the leveled Earth rate.
+pub fn bias_limits(
+    site: &Site,
+    truth: &Euler,
+    gyro_bias: &Vector3<f64>,
+    accel_bias: &Vector3<f64>,
+) -> (f64, f64) {
+    let c = truth.to_dcm();
+    let g = Ellipsoid::WGS84.normal_gravity(site.latitude, site.height);
+    let da_n = c * accel_bias;
+    let dw_n = c * gyro_bias;
+    let tilt_limit = 1.2 * da_n.xy().norm() / g;
+    let u_cos = EARTH_RATE * site.latitude.cos();
+    let head_limit = 1.2 * (dw_n.x.abs() / u_cos + site.latitude.tan().abs() * da_n.x.abs() / g);
+    (tilt_limit, head_limit)
+}
+
+/// A drive-off at `start` s is reported within 2 s and nothing of the acceleration went into
+/// the attitude: heading and pitch are the `parked` ones to well within their 1σ.
+pub fn assert_drive_off_reported_and_kept(
+    out: &AlignmentOutcome,
+    parked: &AlignmentOutcome,
+    start: f64,
+) {
+    let t = out.motion_at.expect("drive-off not reported");
+    println!("motion at {t:.2} s: {}", out.last.motion.unwrap());
+    assert!(t > start && t <= start + 2.0, "reported at {t}");
+    assert_eq!(out.last.phase, Phase::Gyrocompassing);
+    let dh = wrap_pi(out.last.euler.heading - parked.last.euler.heading).abs();
+    assert!(
+        dh < 0.1 * parked.last.sigma[2],
+        "heading moved by {}°",
+        dh.to_degrees()
+    );
+    let dp = (out.last.euler.pitch - parked.last.euler.pitch).abs();
+    assert!(
+        dp < 0.1 * parked.last.sigma[1],
+        "pitch moved by {}\"",
+        dp.to_degrees() * 3600.0
+    );
+}
+
+/// Prints the report at the end of each phase.
+pub fn print_phase_ends(out: &AlignmentOutcome) {
+    for r in &out.phase_ends {
+        println!(
+            "{:?} t={:.1} r={:.3} p={:.3} h={:.3} 1σ={:.3}° conv={}",
+            r.phase,
+            r.t,
+            r.euler.roll.to_degrees(),
+            r.euler.pitch.to_degrees(),
+            r.euler.heading.to_degrees(),
+            r.sigma[2].to_degrees(),
+            r.converged
+        );
     }
 }
