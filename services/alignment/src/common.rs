@@ -7,6 +7,7 @@ use ins_driver::ImuRecord;
 use ins_navmath::rotation::{Euler, rotation_vector_to_quat, wrap_pi};
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
 
+use crate::detector::Block;
 use crate::{DEGRADED_LATITUDE, HeadingLimitation, Phase, PhaseError, REFUSED_LATITUDE};
 
 /// Roll and pitch from the mean specific force, heading from the mean angular rate once
@@ -281,5 +282,47 @@ pub(crate) fn phase_change(from: Phase, to: Phase) -> Result<PhaseChange, PhaseE
         (Phase::FineLeveling, Phase::Gyrocompassing) => Ok(PhaseChange::StartGyrocompass),
         (a, b) if a == b => Ok(PhaseChange::Stay),
         (from, to) => Err(PhaseError::Order { from, to }),
+    }
+}
+
+/// The per-sample bookkeeping every aligner's step starts with: the time, the time in the
+/// phase, the noise estimate and the 1-s block sums take the sample. Returns its (Δθ, Δv), or
+/// `None` (nothing taken) for a sample without a usable interval, which carries no
+/// information.
+pub(crate) fn take_sample(
+    s: &ImuRecord,
+    t: &mut f64,
+    t_phase: &mut f64,
+    noise: &mut NoiseEstimator,
+    block: &mut Block,
+) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    let dt = s.dt;
+    if !(dt.is_finite() && dt > 0.0) {
+        return None;
+    }
+    let th = Vector3::from(s.dtheta);
+    let dv = Vector3::from(s.dv);
+    *t = s.t();
+    *t_phase += dt;
+    noise.add(&th, &dv, dt);
+    block.dv += dv;
+    block.dtheta += th;
+    block.t += dt;
+    Some((th, dv))
+}
+
+/// A coarse-leveling step: the sample joins the sums unless motion was detected, and the
+/// attitude `q` is the coarse attitude of the sums so far.
+pub(crate) fn coarse_step(
+    coarse: &mut CoarseSums,
+    q: &mut UnitQuaternion<f64>,
+    moving: bool,
+    s: &ImuRecord,
+) {
+    if !moving {
+        coarse.add(s);
+    }
+    if let Some(e) = coarse.attitude() {
+        *q = e.to_quat();
     }
 }

@@ -38,15 +38,18 @@
 
 use ins_driver::ImuRecord;
 use ins_navmath::earth::{EARTH_RATE, Ellipsoid, earth_rate_n};
-use ins_navmath::rotation::{Euler, rotation_vector_to_quat};
+use ins_navmath::rotation::Euler;
 use nalgebra::{Matrix2, SMatrix, SVector, UnitQuaternion, Vector2, Vector3};
 
-use crate::common::{CoarseSums, HEADING_WINDOW_S, HeadingHistory, NoiseEstimator, propagate};
+use crate::common::{
+    CoarseSums, HEADING_WINDOW_S, HeadingHistory, NoiseEstimator, PhaseChange, RateBlocks,
+    Rollback, coarse_step, heading_limitation, phase_change, propagate, take_sample,
+};
 use crate::detector::{Block, Detector};
 use crate::loops::loop_gains;
 use crate::{
-    AlignmentConfig, AlignmentReport, DEGRADED_LATITUDE, FineAligner, HeadingLimitation,
-    MotionReason, Phase, PhaseError, REFUSED_LATITUDE, Site,
+    AlignmentConfig, AlignmentReport, FineAligner, HeadingLimitation, MotionReason, Phase,
+    PhaseError, Site,
 };
 
 /// Number of filter states: φ_E, φ_N, φ_U, δv_E, δv_N, ∇_E, ∇_N, ε_E, ε_N, ε_U.
@@ -94,8 +97,6 @@ struct Snapshot {
     ba: Vector2<f64>,
     bg: Vector3<f64>,
     leak: Vector2<f64>,
-    /// Corrections (φ feedback and gyro compensation) applied since this snapshot.
-    applied: Vector3<f64>,
 }
 
 /// The Kalman-filter aligner (launch-file name `"kalman"`); see the module docs.
@@ -132,11 +133,12 @@ pub struct KalmanAligner {
     s_rate: Vector3<f64>,
     s_t: f64,
     /// Σ and Σ² of the 1-s block horizontal rates in the computed frame (rocking term).
-    rate_blocks: (Vector2<f64>, Vector2<f64>, f64),
+    rate_blocks: RateBlocks,
     block: Block,
     detector: Detector,
     motion: Option<MotionReason>,
-    snaps: [Snapshot; 2],
+    /// Snapshots; what is applied since includes the φ feedback and gyro compensation.
+    snaps: Rollback<Snapshot>,
     history: HeadingHistory,
     sigma_history: HeadingHistory,
     noise: NoiseEstimator,
@@ -154,13 +156,7 @@ impl KalmanAligner {
     /// A new aligner in coarse leveling.
     pub fn new(site: Site, cfg: AlignmentConfig) -> Self {
         let lat = site.latitude;
-        let limitation = if lat.abs() >= REFUSED_LATITUDE {
-            Some(HeadingLimitation::NearPole(lat))
-        } else if lat.abs() > DEGRADED_LATITUDE {
-            Some(HeadingLimitation::HighLatitude(lat))
-        } else {
-            None
-        };
+        let limitation = heading_limitation(lat);
         let p = Mat::zeros();
         Self {
             site,
@@ -183,11 +179,11 @@ impl KalmanAligner {
             heading_active: false,
             s_rate: Vector3::zeros(),
             s_t: 0.0,
-            rate_blocks: (Vector2::zeros(), Vector2::zeros(), 0.0),
+            rate_blocks: RateBlocks::default(),
             block: Block::default(),
             detector: Detector::default(),
             motion: None,
-            snaps: [Self::snapshot_of(&p); 2],
+            snaps: Rollback::new(Self::snapshot_of(&p)),
             history: HeadingHistory::default(),
             sigma_history: HeadingHistory::default(),
             noise: NoiseEstimator::default(),
@@ -206,7 +202,6 @@ impl KalmanAligner {
             ba: Vector2::zeros(),
             bg: Vector3::zeros(),
             leak: Vector2::zeros(),
-            applied: Vector3::zeros(),
         }
     }
 
@@ -239,15 +234,9 @@ impl KalmanAligner {
         self.cfg.gyro_bias_sigma * self.cfg.gyro_bias_sigma
     }
 
-    /// Angular amplitude of the rocking [rad] (see `LoopAligner`).
+    /// Angular amplitude of the rocking [rad] ([`RateBlocks::rocking_amplitude`]).
     fn rocking_amplitude(&self) -> f64 {
-        let (s, s2, n) = self.rate_blocks;
-        if n > 2.0 {
-            let var = ((s2 / n) - (s / n).component_mul(&(s / n))).max();
-            var.max(0.0).sqrt() * crate::detector::BLOCK_S
-        } else {
-            0.0
-        }
+        self.rate_blocks.rocking_amplitude()
     }
 
     /// Variance of the analytic heading from noise and rocking over `t` s (no bias part).
@@ -346,10 +335,7 @@ impl KalmanAligner {
 
     /// Rotation δ applied as C ← (I − [δ×]) C (adds δ to φ).
     fn apply_correction(&mut self, delta: Vector3<f64>) {
-        self.q = rotation_vector_to_quat(&(-delta)) * self.q;
-        for s in &mut self.snaps {
-            s.applied += delta;
-        }
+        self.snaps.apply(&mut self.q, delta);
     }
 
     fn current_snapshot(&self) -> Snapshot {
@@ -359,7 +345,6 @@ impl KalmanAligner {
             ba: self.ba,
             bg: self.bg,
             leak: self.leak,
-            applied: Vector3::zeros(),
         }
     }
 
@@ -387,15 +372,13 @@ impl KalmanAligner {
         if self.phase == Phase::Gyrocompassing {
             self.sigma_history.push(self.t, self.heading_sigma());
         }
-        self.snaps[0] = self.snaps[1];
-        self.snaps[1] = self.current_snapshot();
+        self.snaps.roll(self.current_snapshot());
     }
 
     fn declare_motion(&mut self, reason: MotionReason) {
         self.motion = Some(reason);
         // Undo what the filter absorbed since the older snapshot (the motion began after it).
-        let s = self.snaps[0];
-        self.q = rotation_vector_to_quat(&s.applied) * self.q;
+        let s = self.snaps.roll_back(&mut self.q);
         self.p = s.p;
         self.v = s.v;
         self.ba = s.ba;
@@ -447,10 +430,10 @@ impl KalmanAligner {
         self.heading_active = false;
         self.s_rate = Vector3::zeros();
         self.s_t = 0.0;
-        self.rate_blocks = (Vector2::zeros(), Vector2::zeros(), 0.0);
+        self.rate_blocks = RateBlocks::default();
         self.prev_block_f = None;
         self.block_diff = (0.0, 0.0);
-        self.snaps = [self.current_snapshot(); 2];
+        self.snaps = Rollback::new(self.current_snapshot());
         self.phase = Phase::FineLeveling;
         Ok(())
     }
@@ -493,7 +476,7 @@ impl KalmanAligner {
             self.p = p;
             self.heading_active = true;
         }
-        self.snaps = [self.current_snapshot(); 2];
+        self.snaps = Rollback::new(self.current_snapshot());
         self.history.clear();
         self.sigma_history.clear();
         self.phase = Phase::Gyrocompassing;
@@ -598,27 +581,20 @@ impl FineAligner for KalmanAligner {
     }
 
     fn step(&mut self, s: &ImuRecord) -> AlignmentReport {
-        let dt = s.dt;
-        if !(dt.is_finite() && dt > 0.0) {
+        let Some((th, dv)) = take_sample(
+            s,
+            &mut self.t,
+            &mut self.t_phase,
+            &mut self.noise,
+            &mut self.block,
+        ) else {
             // A sample without a usable interval carries no information; report unchanged.
             return self.report(self.converged());
-        }
-        let th = Vector3::from(s.dtheta);
-        let dv = Vector3::from(s.dv);
-        self.t = s.t();
-        self.t_phase += dt;
-        self.noise.add(&th, &dv, dt);
-        self.block.dv += dv;
-        self.block.dtheta += th;
-        self.block.t += dt;
+        };
+        let dt = s.dt;
         match self.phase {
             Phase::CoarseLeveling => {
-                if self.motion.is_none() {
-                    self.coarse.add(s);
-                }
-                if let Some(e) = self.coarse.attitude() {
-                    self.q = e.to_quat();
-                }
+                coarse_step(&mut self.coarse, &mut self.q, self.motion.is_some(), s);
             }
             Phase::FineLeveling | Phase::Gyrocompassing => {
                 let (pth, pv) = self.prev.unwrap_or((th, dv));
@@ -652,11 +628,8 @@ impl FineAligner for KalmanAligner {
         self.prev = Some((th, dv));
         if self.block.full() {
             if self.phase == Phase::FineLeveling {
-                let r = self.q * (self.block.dtheta / self.block.t);
-                let r = Vector2::new(r.x, r.y);
-                self.rate_blocks.0 += r;
-                self.rate_blocks.1 += r.component_mul(&r);
-                self.rate_blocks.2 += 1.0;
+                self.rate_blocks
+                    .add(&self.q, &self.block.dtheta, self.block.t);
             }
             self.end_block();
         }
@@ -664,24 +637,19 @@ impl FineAligner for KalmanAligner {
     }
 
     fn command_phase(&mut self, phase: Phase) -> Result<(), PhaseError> {
-        match (self.phase, phase) {
-            (_, Phase::CoarseLeveling) => {
-                self.restart();
-                Ok(())
-            }
-            (Phase::CoarseLeveling, Phase::FineLeveling) => {
+        match phase_change(self.phase, phase)? {
+            PhaseChange::Restart => self.restart(),
+            PhaseChange::StartFine => {
                 self.start_fine()?;
                 self.t_phase = 0.0;
-                Ok(())
             }
-            (Phase::FineLeveling, Phase::Gyrocompassing) => {
+            PhaseChange::StartGyrocompass => {
                 self.start_gyrocompass();
                 self.t_phase = 0.0;
-                Ok(())
             }
-            (a, b) if a == b => Ok(()),
-            (from, to) => Err(PhaseError::Order { from, to }),
+            PhaseChange::Stay => {}
         }
+        Ok(())
     }
 
     fn phase(&self) -> Phase {

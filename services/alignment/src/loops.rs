@@ -19,16 +19,17 @@
 
 use ins_driver::ImuRecord;
 use ins_navmath::earth::{EARTH_RATE, Ellipsoid, earth_rate_n};
-use ins_navmath::rotation::{Euler, rotation_vector_to_quat};
+use ins_navmath::rotation::Euler;
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
 
 use crate::common::{
-    CoarseSums, HEADING_WINDOW_S, HeadingHistory, NoiseEstimator, loop_decay, propagate,
+    CoarseSums, HEADING_WINDOW_S, HeadingHistory, NoiseEstimator, PhaseChange, RateBlocks,
+    Rollback, coarse_step, heading_limitation, loop_decay, phase_change, propagate, take_sample,
 };
 use crate::detector::{Block, Detector};
 use crate::{
-    AlignmentConfig, AlignmentReport, DEGRADED_LATITUDE, FineAligner, HeadingLimitation,
-    MotionReason, Phase, PhaseError, REFUSED_LATITUDE, Site,
+    AlignmentConfig, AlignmentReport, FineAligner, HeadingLimitation, MotionReason, Phase,
+    PhaseError, Site,
 };
 
 /// Largest 1-s residual horizontal specific force for fine leveling to count as settled
@@ -46,8 +47,6 @@ pub fn loop_gains(omega: f64, damping: f64) -> (f64, f64, f64) {
 struct Snapshot {
     v: Vector2<f64>,
     w: Vector2<f64>,
-    /// Corrections applied since this snapshot.
-    applied: Vector3<f64>,
 }
 
 /// The loop-based aligner (launch-file name `"loop"`).
@@ -71,11 +70,11 @@ pub struct LoopAligner {
     s_rate: Vector3<f64>,
     s_t: f64,
     /// Σ and Σ² of the 1-s block horizontal rates in the computed frame (rocking term).
-    rate_blocks: (Vector2<f64>, Vector2<f64>, f64),
+    rate_blocks: RateBlocks,
     block: Block,
     detector: Detector,
     motion: Option<MotionReason>,
-    snaps: [Snapshot; 2],
+    snaps: Rollback<Snapshot>,
     history: HeadingHistory,
     noise: NoiseEstimator,
     residual: f64,
@@ -90,13 +89,7 @@ impl LoopAligner {
     /// A new aligner in coarse leveling.
     pub fn new(site: Site, cfg: AlignmentConfig) -> Self {
         let lat = site.latitude;
-        let limitation = if lat.abs() >= REFUSED_LATITUDE {
-            Some(HeadingLimitation::NearPole(lat))
-        } else if lat.abs() > DEGRADED_LATITUDE {
-            Some(HeadingLimitation::HighLatitude(lat))
-        } else {
-            None
-        };
+        let limitation = heading_limitation(lat);
         Self {
             site,
             cfg,
@@ -113,11 +106,11 @@ impl LoopAligner {
             w: Vector2::zeros(),
             s_rate: Vector3::zeros(),
             s_t: 0.0,
-            rate_blocks: (Vector2::zeros(), Vector2::zeros(), 0.0),
+            rate_blocks: RateBlocks::default(),
             block: Block::default(),
             detector: Detector::default(),
             motion: None,
-            snaps: [Snapshot::default(); 2],
+            snaps: Rollback::new(Snapshot::default()),
             history: HeadingHistory::default(),
             noise: NoiseEstimator::default(),
             residual: 0.0,
@@ -158,17 +151,9 @@ impl LoopAligner {
         (a * a + b * b).sqrt()
     }
 
-    /// Angular amplitude of the rocking [rad]: the spread of the 1-s block rates times one
-    /// block. Rocking is followed by the gyros, so it only disturbs the analytic heading,
-    /// whose mean rate it biases by at most its net angle over the averaging time.
+    /// Angular amplitude of the rocking [rad] ([`RateBlocks::rocking_amplitude`]).
     fn rocking_amplitude(&self) -> f64 {
-        let (s, s2, n) = self.rate_blocks;
-        if n > 2.0 {
-            let var = ((s2 / n) - (s / n).component_mul(&(s / n))).max();
-            var.max(0.0).sqrt() * crate::detector::BLOCK_S
-        } else {
-            0.0
-        }
+        self.rate_blocks.rocking_amplitude()
     }
 
     fn analytic_heading_sigma(&self, t: f64) -> f64 {
@@ -244,10 +229,7 @@ impl LoopAligner {
     }
 
     fn apply_correction(&mut self, delta: Vector3<f64>) {
-        self.q = rotation_vector_to_quat(&(-delta)) * self.q;
-        for s in &mut self.snaps {
-            s.applied += delta;
-        }
+        self.snaps.apply(&mut self.q, delta);
     }
 
     fn end_block(&mut self) {
@@ -263,19 +245,16 @@ impl LoopAligner {
         }
         self.history.push(self.t, Euler::from_quat(&self.q).heading);
         // Roll the snapshots: the older is dropped, the current becomes the older.
-        self.snaps[0] = self.snaps[1];
-        self.snaps[1] = Snapshot {
+        self.snaps.roll(Snapshot {
             v: self.v,
             w: self.w,
-            applied: Vector3::zeros(),
-        };
+        });
     }
 
     fn declare_motion(&mut self, reason: MotionReason) {
         self.motion = Some(reason);
         // Undo what the loops absorbed since the older snapshot (the motion began after it).
-        let s = self.snaps[0];
-        self.q = rotation_vector_to_quat(&s.applied) * self.q;
+        let s = self.snaps.roll_back(&mut self.q);
         self.v = s.v;
         self.w = s.w;
     }
@@ -300,7 +279,7 @@ impl LoopAligner {
         self.w = Vector2::zeros();
         self.s_rate = Vector3::zeros();
         self.s_t = 0.0;
-        self.rate_blocks = (Vector2::zeros(), Vector2::zeros(), 0.0);
+        self.rate_blocks = RateBlocks::default();
         self.phase = Phase::FineLeveling;
         Ok(())
     }
@@ -358,27 +337,20 @@ impl FineAligner for LoopAligner {
     }
 
     fn step(&mut self, s: &ImuRecord) -> AlignmentReport {
-        let dt = s.dt;
-        if !(dt.is_finite() && dt > 0.0) {
+        let Some((th, dv)) = take_sample(
+            s,
+            &mut self.t,
+            &mut self.t_phase,
+            &mut self.noise,
+            &mut self.block,
+        ) else {
             // A sample without a usable interval carries no information; report unchanged.
             return self.report(self.converged());
-        }
-        let th = Vector3::from(s.dtheta);
-        let dv = Vector3::from(s.dv);
-        self.t = s.t();
-        self.t_phase += dt;
-        self.noise.add(&th, &dv, dt);
-        self.block.dv += dv;
-        self.block.dtheta += th;
-        self.block.t += dt;
+        };
+        let dt = s.dt;
         match self.phase {
             Phase::CoarseLeveling => {
-                if self.motion.is_none() {
-                    self.coarse.add(s);
-                }
-                if let Some(e) = self.coarse.attitude() {
-                    self.q = e.to_quat();
-                }
+                coarse_step(&mut self.coarse, &mut self.q, self.motion.is_some(), s);
             }
             Phase::FineLeveling | Phase::Gyrocompassing => {
                 let (pth, pv) = self.prev.unwrap_or((th, dv));
@@ -400,11 +372,8 @@ impl FineAligner for LoopAligner {
         if self.block.full() {
             if self.phase == Phase::FineLeveling {
                 // Horizontal rate of the block in the computed frame, for the rocking term.
-                let r = self.q * (self.block.dtheta / self.block.t);
-                let r = Vector2::new(r.x, r.y);
-                self.rate_blocks.0 += r;
-                self.rate_blocks.1 += r.component_mul(&r);
-                self.rate_blocks.2 += 1.0;
+                self.rate_blocks
+                    .add(&self.q, &self.block.dtheta, self.block.t);
             }
             self.end_block();
         }
@@ -412,24 +381,19 @@ impl FineAligner for LoopAligner {
     }
 
     fn command_phase(&mut self, phase: Phase) -> Result<(), PhaseError> {
-        match (self.phase, phase) {
-            (_, Phase::CoarseLeveling) => {
-                self.restart();
-                Ok(())
-            }
-            (Phase::CoarseLeveling, Phase::FineLeveling) => {
+        match phase_change(self.phase, phase)? {
+            PhaseChange::Restart => self.restart(),
+            PhaseChange::StartFine => {
                 self.start_fine()?;
                 self.t_phase = 0.0;
-                Ok(())
             }
-            (Phase::FineLeveling, Phase::Gyrocompassing) => {
+            PhaseChange::StartGyrocompass => {
                 self.start_gyrocompass();
                 self.t_phase = 0.0;
-                Ok(())
             }
-            (a, b) if a == b => Ok(()),
-            (from, to) => Err(PhaseError::Order { from, to }),
+            PhaseChange::Stay => {}
         }
+        Ok(())
     }
 
     fn phase(&self) -> Phase {

@@ -70,38 +70,8 @@ impl<R: BufRead> BaroReader<R> {
     /// Reads the header from `reader`; `name` is used in error messages.
     pub fn from_reader(reader: R, name: String) -> Result<Self, ReplayError> {
         let mut lines = Lines::new(reader, name, &['#']);
-        let header_error = |lines: &Lines<R>, line: u64, problem: String| ReplayError::Header {
-            file: lines.file().to_string(),
-            line,
-            problem,
-        };
-        let Some(line) = lines.next_data()? else {
-            let last = lines.last_line();
-            return Err(header_error(
-                &lines,
-                last,
-                format!("no header line `{}`", BARO_COLUMNS.join(",")),
-            ));
-        };
-        let names: Vec<String> = lines
-            .text
-            .split(',')
-            .map(|s| s.trim().to_string())
-            .collect();
-        let mut columns = [0usize; 2];
-        for (slot, wanted) in columns.iter_mut().zip(BARO_COLUMNS) {
-            *slot = names.iter().position(|n| n == wanted).ok_or_else(|| {
-                header_error(
-                    &lines,
-                    line,
-                    format!(
-                        "column `{wanted}` missing (expected a header `{}`)",
-                        BARO_COLUMNS.join(",")
-                    ),
-                )
-            })?;
-        }
-        let min_fields = columns[0].max(columns[1]) + 1;
+        // Column names are matched exactly (case-sensitive).
+        let (columns, min_fields) = lines.csv_header(BARO_COLUMNS, false)?;
         Ok(Self {
             lines,
             columns,

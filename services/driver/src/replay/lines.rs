@@ -78,4 +78,53 @@ impl<R: BufRead> Lines<R> {
     pub(crate) fn push_back(&mut self, no: u64, text: String) {
         self.pushed_back.push_back((no, text));
     }
+
+    /// Reads a CSV header line and finds the `wanted` columns in it (in any order, extra
+    /// columns allowed; names trimmed, and lower-cased first if `lowercase`). Returns their
+    /// indices and the number of fields a data line needs to hold all of them.
+    pub(crate) fn csv_header<const N: usize>(
+        &mut self,
+        wanted: [&str; N],
+        lowercase: bool,
+    ) -> Result<([usize; N], usize), ReplayError> {
+        let header_error = |lines: &Self, line: u64, problem: String| ReplayError::Header {
+            file: lines.file().to_string(),
+            line,
+            problem,
+        };
+        let Some(line) = self.next_data()? else {
+            return Err(header_error(
+                self,
+                self.last_line(),
+                format!("no header line `{}`", wanted.join(",")),
+            ));
+        };
+        let names: Vec<String> = self
+            .text
+            .split(',')
+            .map(|s| {
+                let s = s.trim();
+                if lowercase {
+                    s.to_ascii_lowercase()
+                } else {
+                    s.to_string()
+                }
+            })
+            .collect();
+        let mut columns = [0usize; N];
+        for (slot, wanted_name) in columns.iter_mut().zip(wanted) {
+            *slot = names.iter().position(|n| n == wanted_name).ok_or_else(|| {
+                header_error(
+                    self,
+                    line,
+                    format!(
+                        "column `{wanted_name}` missing (expected a header `{}`)",
+                        wanted.join(",")
+                    ),
+                )
+            })?;
+        }
+        let min_fields = columns.iter().max().map_or(0, |m| m + 1);
+        Ok((columns, min_fields))
+    }
 }

@@ -237,32 +237,8 @@ impl<R: BufRead> Replay<R> {
                 psins_parser(header)
             }
             Format::Csv => {
-                let Some(no) = lines.next_data()? else {
-                    return Err(header_error(
-                        &lines,
-                        lines.last_line(),
-                        format!("no header line `{}`", CSV_COLUMNS.join(",")),
-                    ));
-                };
-                let names: Vec<String> = lines
-                    .text
-                    .split(',')
-                    .map(|s| s.trim().to_ascii_lowercase())
-                    .collect();
-                let mut columns = [0usize; 7];
-                for (slot, wanted) in columns.iter_mut().zip(CSV_COLUMNS) {
-                    *slot = names.iter().position(|n| n == wanted).ok_or_else(|| {
-                        header_error(
-                            &lines,
-                            no,
-                            format!(
-                                "column `{wanted}` missing (expected a header `{}`)",
-                                CSV_COLUMNS.join(",")
-                            ),
-                        )
-                    })?;
-                }
-                let min_fields = columns.iter().max().map_or(0, |m| m + 1);
+                // Column names are matched case-insensitively.
+                let (columns, min_fields) = lines.csv_header(CSV_COLUMNS, true)?;
                 Parser::Csv {
                     columns,
                     min_fields,
