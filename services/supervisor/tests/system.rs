@@ -102,6 +102,32 @@ fn run_ok(domain: &ins_runtime::Domain, args: &[&str]) -> Vec<String> {
     lines
 }
 
+/// `ins run` navigating from a known attitude, paced at 100 Hz real time for `duration_s`, so
+/// that a test can act in the middle of the run.
+fn paced_run(domain: &ins_runtime::Domain, out: &Path, duration_s: u32, extra: &[&str]) -> Proc {
+    let out_s = out.display().to_string();
+    let duration = format!("source.duration_s={duration_s}");
+    let mut args = vec![
+        "run",
+        "--out",
+        &out_s,
+        "--initial-attitude",
+        "1.5,-2,37",
+        "--set",
+        &duration,
+        "--set",
+        "source.rate_hz=100",
+        "--set",
+        "source.realtime=true",
+    ];
+    args.extend_from_slice(extra);
+    Proc::spawn("ins", ins(domain, &args))
+}
+
+fn read_summary(out: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
+}
+
 fn read_csv(path: &Path) -> Vec<Vec<String>> {
     std::fs::read_to_string(path)
         .unwrap()
@@ -141,9 +167,7 @@ fn full_mode_sequence_on_simulated_data() {
     }
     // One row per 0.1 s of sample time plus the last sample: 75 s at 100 Hz.
     assert!((rows.len() as i64 - 751).abs() <= 1, "{} rows", rows.len());
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.path().join("summary.json")).unwrap())
-            .unwrap();
+    let summary = read_summary(out.path());
     assert_eq!(summary["transitions"].as_array().unwrap().len(), 3);
     assert_eq!(summary["samples"]["read"], 7500);
     assert_eq!(summary["samples"]["dropped"], 0);
@@ -311,28 +335,12 @@ fn a_stage_killed_during_navigation_is_restarted_and_the_run_completes() {
     let domain = unique_domain("restart");
     let _g = DomainGuard(domain.clone());
     let out = tempfile::tempdir().unwrap();
-    let out_s = out.path().display().to_string();
     // Real-time pace so the run lasts long enough to kill a stage in the middle.
-    let mut p = Proc::spawn(
-        "ins",
-        ins(
-            &domain,
-            &[
-                "run",
-                "--out",
-                &out_s,
-                "--initial-attitude",
-                "1.5,-2,37",
-                "--set",
-                "source.duration_s=8",
-                "--set",
-                "source.rate_hz=100",
-                "--set",
-                "source.realtime=true",
-                "--set",
-                "runtime.stale_after_ms=5000",
-            ],
-        ),
+    let mut p = paced_run(
+        &domain,
+        out.path(),
+        8,
+        &["--set", "runtime.stale_after_ms=5000"],
     );
     // Wait until the navigation stage has navigated 2 s of sample time, then SIGKILL it.
     let nav_pid = wait_for_stage(&domain, "navigation", Duration::from_secs(30));
@@ -346,9 +354,7 @@ fn a_stage_killed_during_navigation_is_restarted_and_the_run_completes() {
         status.success(),
         "ins failed after the kill ({status}): {lines:?}"
     );
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.path().join("summary.json")).unwrap())
-            .unwrap();
+    let summary = read_summary(out.path());
     assert!(
         summary["stages"]["navigation"]["restarts"]
             .as_u64()
@@ -436,27 +442,11 @@ fn a_stopped_imu_stream_ends_the_run_in_a_fault_and_everything_is_reaped() {
     let domain = unique_domain("imustop");
     let _g = DomainGuard(domain.clone());
     let out = tempfile::tempdir().unwrap();
-    let out_s = out.path().display().to_string();
-    let mut p = Proc::spawn(
-        "ins",
-        ins(
-            &domain,
-            &[
-                "run",
-                "--out",
-                &out_s,
-                "--initial-attitude",
-                "1.5,-2,37",
-                "--set",
-                "source.duration_s=60",
-                "--set",
-                "source.rate_hz=100",
-                "--set",
-                "source.realtime=true",
-                "--set",
-                "mode_plan.imu_stopped_ms=1000",
-            ],
-        ),
+    let mut p = paced_run(
+        &domain,
+        out.path(),
+        60,
+        &["--set", "mode_plan.imu_stopped_ms=1000"],
     );
     let driver = wait_for_stage(&domain, "driver", Duration::from_secs(30));
     wait_for_navigation(&domain, 1.0, Duration::from_secs(60));
@@ -467,9 +457,7 @@ fn a_stopped_imu_stream_ends_the_run_in_a_fault_and_everything_is_reaped() {
     }
     let (status, _) = p.wait_exit(LONG);
     assert_eq!(status.code(), Some(1));
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.path().join("summary.json")).unwrap())
-            .unwrap();
+    let summary = read_summary(out.path());
     let fault = summary["fault"].as_str().unwrap_or_default();
     assert!(fault.contains("IMU stream stopped"), "{summary}");
     // What was computed before the stop is kept.
@@ -494,10 +482,7 @@ fn the_laser_gyro_recording_aligns_through_the_whole_system() {
             &domain,
             &["run", "--imu", &imu, "--out", &out_s, "--set", &args],
         );
-        let summary: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(out.path().join("summary.json")).unwrap(),
-        )
-        .unwrap();
+        let summary = read_summary(out.path());
         let heading = summary["alignment"]["heading_deg"].as_f64().unwrap();
         assert!(
             (heading - 90.6).abs() <= 0.3,
