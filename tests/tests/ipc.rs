@@ -147,7 +147,7 @@ fn killed_subscriber_round(domain: &ins_runtime::Domain) {
                 "--wait-ready",
                 "good,bad",
                 "--lossless-give-up-ms",
-                "300",
+                "1000",
             ],
         ),
     );

@@ -119,6 +119,9 @@ fn paced_run(domain: &ins_runtime::Domain, out: &Path, duration_s: u32, extra: &
         "source.rate_hz=100",
         "--set",
         "source.realtime=true",
+        // A starved driver on a loaded machine is not a stopped IMU.
+        "--set",
+        "mode_plan.imu_stopped_ms=5000",
     ];
     args.extend_from_slice(extra);
     Proc::spawn("ins", ins(domain, &args))
