@@ -210,7 +210,6 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     let progress = std::io::stderr().is_terminal();
     let mut last_progress = Instant::now();
     let started = Instant::now();
-    let mut restarts_log: Vec<String> = Vec::new();
     let mut last_data_at = Instant::now();
     let stale_after = Duration::from_millis(plan.runtime.stale_after_ms);
 
@@ -397,7 +396,6 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
                         }
                     }
                     ChildEvent::Restarted { name, pid } => {
-                        restarts_log.push(name.clone());
                         eprintln!("ins: stage {name} restarted (pid {pid})");
                     }
                 }
