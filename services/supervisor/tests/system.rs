@@ -131,6 +131,14 @@ fn read_summary(out: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
 }
 
+/// `ins run` replaying the error-free `static.csv` fixture at its true site (45°, 10°, 100 m;
+/// roll 2°, pitch −1°, heading 30°; 100 Hz, 300 samples), before the test's own options.
+fn static_fixture_run(imu: &str) -> Vec<&str> {
+    vec![
+        "run", "--imu", imu, "--lat", "45", "--lon", "10", "--height", "100",
+    ]
+}
+
 fn read_csv(path: &Path) -> Vec<Vec<String>> {
     std::fs::read_to_string(path)
         .unwrap()
@@ -190,26 +198,9 @@ fn csv_fixture_replays_to_solution_csv() {
     let out = tempfile::tempdir().unwrap();
     let out_s = out.path().display().to_string();
     let imu = fixture("static.csv").display().to_string();
-    // The fixture: stationary at 45°, 10°, 100 m; roll 2°, pitch −1°, heading 30°; 100 Hz,
-    // 300 samples, error-free.
-    run_ok(
-        &domain,
-        &[
-            "run",
-            "--imu",
-            &imu,
-            "--lat",
-            "45",
-            "--lon",
-            "10",
-            "--height",
-            "100",
-            "--initial-attitude",
-            "2,-1,30",
-            "--out",
-            &out_s,
-        ],
-    );
+    let mut args = static_fixture_run(&imu);
+    args.extend(["--initial-attitude", "2,-1,30", "--out", &out_s]);
+    run_ok(&domain, &args);
     let text = std::fs::read_to_string(out.path().join("solution.csv")).unwrap();
     let mut lines = text.lines();
     assert_eq!(
@@ -247,16 +238,8 @@ fn replay_speed_does_not_change_the_solution() {
         let _g = DomainGuard(domain.clone());
         let out = tempfile::tempdir().unwrap();
         let out_s = out.path().display().to_string();
-        let mut args = vec![
-            "run",
-            "--imu",
-            &imu,
-            "--lat",
-            "45",
-            "--lon",
-            "10",
-            "--height",
-            "100",
+        let mut args = static_fixture_run(&imu);
+        args.extend([
             "--out",
             &out_s,
             "--set",
@@ -273,7 +256,7 @@ fn replay_speed_does_not_change_the_solution() {
             "mode_plan.gyrocompassing.max_s=0.5",
             "--set",
             "mode_plan.checkpoint_s=0.5",
-        ];
+        ]);
         let s;
         if let Some(sp) = speed {
             s = format!("source.speed={sp}");
@@ -312,22 +295,9 @@ fn a_stage_is_swapped_through_the_launch_file() {
     std::fs::set_permissions(&wrapper, std::fs::Permissions::from_mode(0o755)).unwrap();
     let imu = fixture("static.csv").display().to_string();
     let exe = format!("stages.calibration.exe=\"{}\"", wrapper.display());
-    run_ok(
-        &domain,
-        &[
-            "run",
-            "--imu",
-            &imu,
-            "--lat",
-            "45",
-            "--lon",
-            "10",
-            "--initial-attitude",
-            "2,-1,30",
-            "--set",
-            &exe,
-        ],
-    );
+    let mut args = static_fixture_run(&imu);
+    args.extend(["--initial-attitude", "2,-1,30", "--set", &exe]);
+    run_ok(&domain, &args);
     let args = std::fs::read_to_string(&marker).expect("the swapped executable ran");
     assert!(args.contains("--instance calibration"), "{args}");
     assert_clean(&domain);
