@@ -405,25 +405,44 @@ fn validate(raw: RawLaunch, origin: &str, base: &Path) -> Result<LaunchPlan, Con
         runtime.domain = format!("run{}", std::process::id());
     }
     runtime.validate(origin)?;
+    validate_site(&raw.site, origin)?;
+    let resolve = |p: &Path| resolve_path(p, base);
+    let source = validate_source(&raw.source, origin, base)?;
+    let (speed, baro) = validate_pace_and_aiding(&raw.source, origin, base)?;
+    let mode_plan = validate_mode_plan(&raw.mode_plan, origin)?;
+    let stages = validate_stages(&raw.stages, origin, base)?;
+    Ok(LaunchPlan {
+        origin: origin.to_string(),
+        runtime,
+        site: (raw.site.lat_deg, raw.site.lon_deg, raw.site.height_m),
+        source,
+        speed,
+        baro,
+        mode_plan,
+        stages,
+        output_dir: raw.output.dir.map(|d| resolve(&d)),
+    })
+}
 
-    check_range(origin, "site.lat_deg", raw.site.lat_deg, -90.0, 90.0)?;
-    check_range(origin, "site.lon_deg", raw.site.lon_deg, -180.0, 360.0)?;
-    check_range(
-        origin,
-        "site.height_m",
-        raw.site.height_m,
-        -1000.0,
-        100_000.0,
-    )?;
+/// A path of the launch file: absolute, or relative to the launch file's folder.
+fn resolve_path(p: &Path, base: &Path) -> PathBuf {
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        base.join(p)
+    }
+}
 
-    let resolve = |p: &Path| {
-        if p.is_absolute() {
-            p.to_path_buf()
-        } else {
-            base.join(p)
-        }
-    };
-    let s = &raw.source;
+fn validate_site(site: &RawSite, origin: &str) -> Result<(), ConfigError> {
+    check_range(origin, "site.lat_deg", site.lat_deg, -90.0, 90.0)?;
+    check_range(origin, "site.lon_deg", site.lon_deg, -180.0, 360.0)?;
+    check_range(origin, "site.height_m", site.height_m, -1000.0, 100_000.0)?;
+
+    Ok(())
+}
+
+fn validate_source(s: &RawSource, origin: &str, base: &Path) -> Result<SourcePlan, ConfigError> {
+    let resolve = |p: &Path| resolve_path(p, base);
     let source = match s.kind.as_str() {
         "sim" => {
             if !["navigation", "tactical", "consumer", "perfect"].contains(&s.grade.as_str()) {
@@ -501,6 +520,19 @@ fn validate(raw: RawLaunch, origin: &str, base: &Path) -> Result<LaunchPlan, Con
             ));
         }
     };
+    Ok(source)
+}
+
+/// `source.speed`/`source.realtime` as the replay speed (None: as fast as possible), and
+/// `source.baro`.
+type PaceAndAiding = (Option<f64>, Option<PathBuf>);
+
+fn validate_pace_and_aiding(
+    s: &RawSource,
+    origin: &str,
+    base: &Path,
+) -> Result<PaceAndAiding, ConfigError> {
+    let resolve = |p: &Path| resolve_path(p, base);
     let speed = match (s.speed, s.realtime) {
         (Some(f), _) => {
             check_range(origin, "source.speed", f, 1e-3, 1e4)?;
@@ -524,7 +556,10 @@ fn validate(raw: RawLaunch, origin: &str, base: &Path) -> Result<LaunchPlan, Con
         None => None,
     };
 
-    let mp = &raw.mode_plan;
+    Ok((speed, baro))
+}
+
+fn validate_mode_plan(mp: &RawModePlan, origin: &str) -> Result<ModePlan, ConfigError> {
     check_range(
         origin,
         "mode_plan.checkpoint_s",
@@ -591,8 +626,16 @@ fn validate(raw: RawLaunch, origin: &str, base: &Path) -> Result<LaunchPlan, Con
         imu_stopped_ms: mp.imu_stopped_ms,
     };
 
+    Ok(mode_plan)
+}
+
+fn validate_stages(
+    raw: &BTreeMap<String, RawStage>,
+    origin: &str,
+    base: &Path,
+) -> Result<BTreeMap<String, StagePlan>, ConfigError> {
     let mut stages = BTreeMap::new();
-    for name in raw.stages.keys() {
+    for name in raw.keys() {
         if !STAGES.contains(&name.as_str()) {
             return Err(ConfigError::invalid(
                 origin,
@@ -602,7 +645,7 @@ fn validate(raw: RawLaunch, origin: &str, base: &Path) -> Result<LaunchPlan, Con
         }
     }
     for name in STAGES {
-        let st = raw.stages.get(name).ok_or_else(|| {
+        let st = raw.get(name).ok_or_else(|| {
             ConfigError::invalid(
                 origin,
                 &format!("stages.{name}"),
@@ -660,17 +703,7 @@ fn validate(raw: RawLaunch, origin: &str, base: &Path) -> Result<LaunchPlan, Con
         );
     }
 
-    Ok(LaunchPlan {
-        origin: origin.to_string(),
-        runtime,
-        site: (raw.site.lat_deg, raw.site.lon_deg, raw.site.height_m),
-        source,
-        speed,
-        baro,
-        mode_plan,
-        stages,
-        output_dir: raw.output.dir.map(|d| resolve(&d)),
-    })
+    Ok(stages)
 }
 
 /// Finds an executable: a path (absolute or relative to the launch file), else a name next to

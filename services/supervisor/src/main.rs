@@ -1,12 +1,17 @@
 //! `ins`: the supervisor binary. Subcommands live in `commands/`; the launch file, the mode
 //! sequence, the process management and the outputs in their own modules.
 
+mod commander;
 mod commands;
 mod launch;
 mod output;
 mod process;
+mod reactions;
 mod run;
 mod sequencer;
+mod summary;
+mod truth;
+mod watch;
 
 use std::path::PathBuf;
 use std::process::ExitCode;

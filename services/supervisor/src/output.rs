@@ -4,6 +4,8 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
+use ins_messages::{AlignmentState, Mode, NavSolution};
+
 /// Header line of `solution.csv` (a contract users and tests depend on).
 pub const SOLUTION_HEADER: &str =
     "t,lat_deg,lon_deg,h_m,ve,vn,vu,roll_deg,pitch_deg,heading_deg,mode";
@@ -132,6 +134,42 @@ impl SolutionWriter {
             w.flush()?;
         }
         Ok(())
+    }
+}
+
+/// The row of an alignment report: the site, zero velocity and the current attitude estimate.
+pub fn alignment_row(r: &AlignmentState, site: (f64, f64, f64)) -> Row {
+    Row {
+        imu_seq: r.header.imu_seq,
+        t_ns: r.header.sensor_time_ns,
+        lat_deg: site.0,
+        lon_deg: site.1,
+        h_m: site.2,
+        vel: [0.0; 3],
+        rpy_deg: [
+            r.euler[0].to_degrees(),
+            r.euler[1].to_degrees(),
+            r.euler[2].to_degrees(),
+        ],
+        mode: Mode::from_wire(r.phase).map(Mode::name).unwrap_or("idle"),
+    }
+}
+
+/// The row of a navigation solution.
+pub fn nav_row(n: &NavSolution) -> Row {
+    Row {
+        imu_seq: n.header.imu_seq,
+        t_ns: n.header.sensor_time_ns,
+        lat_deg: n.lat.to_degrees(),
+        lon_deg: n.lon.to_degrees(),
+        h_m: n.height,
+        vel: n.vel_enu,
+        rpy_deg: [
+            n.euler[0].to_degrees(),
+            n.euler[1].to_degrees(),
+            n.euler[2].to_degrees(),
+        ],
+        mode: Mode::Navigate.name(),
     }
 }
 

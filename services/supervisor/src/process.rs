@@ -1,4 +1,5 @@
-//! Child processes: start, watch, restart per policy, shut down, reap.
+//! Process supervision: start the stages, watch them, restart them per policy with backoff,
+//! shut them down and reap them.
 
 use std::collections::VecDeque;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
@@ -29,6 +30,20 @@ pub enum ChildEvent {
         /// New pid.
         pid: u32,
     },
+}
+
+/// Whether the restart policy restarts a stage that exited (`success`: with status 0).
+/// Nothing is restarted once the run is ending; a stage that finished successfully is
+/// restarted only under `always`.
+pub fn wants_restart(policy: RestartPolicy, success: bool, run_ending: bool) -> bool {
+    if run_ending {
+        return false;
+    }
+    match policy {
+        RestartPolicy::Never => false,
+        RestartPolicy::OnFailure => !success,
+        RestartPolicy::Always => true,
+    }
 }
 
 /// One supervised stage.
@@ -132,12 +147,7 @@ impl Supervised {
             let success = status.success();
             self.last_exit = Some(describe(status));
             self.last_success = Some(success);
-            let wants = match self.plan.restart {
-                RestartPolicy::Never => false,
-                RestartPolicy::OnFailure => !success,
-                RestartPolicy::Always => !run_ending,
-            } && !run_ending
-                && !(success && self.plan.restart != RestartPolicy::Always);
+            let wants = wants_restart(self.plan.restart, success, run_ending);
             let restart_in = if wants { self.next_backoff() } else { None };
             match restart_in {
                 Some(d) => self.restart_at = Some(Instant::now() + d),
@@ -174,23 +184,7 @@ impl Supervised {
 
     /// The backoff before the next restart, or None when the window's maximum is reached.
     fn next_backoff(&mut self) -> Option<Duration> {
-        let now = Instant::now();
-        let window = Duration::from_secs_f64(self.plan.window_s);
-        while self
-            .restarts
-            .front()
-            .is_some_and(|t| now.duration_since(*t) > window)
-        {
-            self.restarts.pop_front();
-        }
-        if self.restarts.len() as u32 >= self.plan.max_restarts {
-            return None;
-        }
-        let n = self.restarts.len() as u32;
-        self.restarts.push_back(now);
-        Some(Duration::from_millis(
-            self.plan.backoff_ms.saturating_mul(1 << n.min(16)),
-        ))
+        next_backoff(&self.plan, &mut self.restarts, Instant::now())
     }
 
     /// Sends a signal to the process.
@@ -207,6 +201,31 @@ impl Supervised {
     pub fn restart_pending(&self) -> bool {
         self.restart_at.is_some()
     }
+}
+
+/// The backoff before a restart at `now`, given the earlier restarts (kept within the policy's
+/// window, and appended to): `backoff_ms · 2^n` for the n-th restart in the window, or None
+/// when the window's maximum is reached.
+pub fn next_backoff(
+    plan: &StagePlan,
+    restarts: &mut VecDeque<Instant>,
+    now: Instant,
+) -> Option<Duration> {
+    let window = Duration::from_secs_f64(plan.window_s);
+    while restarts
+        .front()
+        .is_some_and(|t| now.duration_since(*t) > window)
+    {
+        restarts.pop_front();
+    }
+    if restarts.len() as u32 >= plan.max_restarts {
+        return None;
+    }
+    let n = restarts.len() as u32;
+    restarts.push_back(now);
+    Some(Duration::from_millis(
+        plan.backoff_ms.saturating_mul(1 << n.min(16)),
+    ))
 }
 
 /// Shuts the children down: SIGTERM, up to `grace` for them to exit, then SIGKILL; reaps all.
@@ -234,5 +253,113 @@ pub fn shutdown(children: &mut [Supervised], grace: Duration) {
                 c.last_success = Some(false);
             }
         }
+    }
+}
+
+/// The supervised stages of a run, in start order.
+pub struct Children {
+    list: Vec<Supervised>,
+}
+
+impl Children {
+    /// Starts `exe args` for each stage, in order; on a failure the ones started are shut down
+    /// and the error names the stage and its command line.
+    pub fn start(stages: Vec<(StagePlan, Vec<String>)>) -> Result<Children, String> {
+        let mut children = Children { list: Vec::new() };
+        for (plan, args) in stages {
+            let name = plan.name.clone();
+            let mut c = Supervised::new(plan, args);
+            tracing::debug!(stage = %name, "starting {}", c.command_line());
+            if let Err(e) = c.start() {
+                let line = c.command_line();
+                children.shutdown(Duration::from_secs(2));
+                return Err(format!("cannot start stage {name} ({line}): {e}"));
+            }
+            children.list.push(c);
+        }
+        Ok(children)
+    }
+
+    /// The stages.
+    pub fn iter(&self) -> impl Iterator<Item = &Supervised> {
+        self.list.iter()
+    }
+
+    /// The stage named `name`.
+    pub fn get(&self, name: &str) -> Option<&Supervised> {
+        self.list.iter().find(|c| c.plan.name == name)
+    }
+
+    /// Polls every stage for exits and due restarts.
+    pub fn poll(&mut self, run_ending: bool) -> Vec<ChildEvent> {
+        self.list
+            .iter_mut()
+            .flat_map(|c| c.poll(run_ending))
+            .collect()
+    }
+
+    /// Whether every stage has exited and none waits for a restart.
+    pub fn all_exited(&self) -> bool {
+        self.list
+            .iter()
+            .all(|c| !c.is_running() && !c.restart_pending())
+    }
+
+    /// The names of the stages still running.
+    pub fn running(&self) -> Vec<&str> {
+        self.list
+            .iter()
+            .filter(|c| c.is_running())
+            .map(|c| c.plan.name.as_str())
+            .collect()
+    }
+
+    /// Shuts every stage down and reaps it (see [`shutdown`]).
+    pub fn shutdown(&mut self, grace: Duration) {
+        shutdown(&mut self.list, grace);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plan(max_restarts: u32, backoff_ms: u64) -> StagePlan {
+        StagePlan {
+            name: "navigation".into(),
+            exe: PathBuf::from("/bin/true"),
+            args: Vec::new(),
+            restart: RestartPolicy::OnFailure,
+            max_restarts,
+            window_s: 10.0,
+            backoff_ms,
+        }
+    }
+
+    #[test]
+    fn restart_policy() {
+        use RestartPolicy::*;
+        assert!(!wants_restart(Never, false, false));
+        assert!(wants_restart(OnFailure, false, false));
+        assert!(!wants_restart(OnFailure, true, false));
+        assert!(wants_restart(Always, true, false));
+        for p in [Never, OnFailure, Always] {
+            assert!(!wants_restart(p, false, true), "{p:?} while the run ends");
+        }
+    }
+
+    #[test]
+    fn backoff_doubles_within_the_window_and_stops_at_the_maximum() {
+        let p = plan(3, 100);
+        let t0 = Instant::now();
+        let mut r = VecDeque::new();
+        let ms = |d: Option<Duration>| d.map(|d| d.as_millis());
+        assert_eq!(ms(next_backoff(&p, &mut r, t0)), Some(100));
+        assert_eq!(ms(next_backoff(&p, &mut r, t0)), Some(200));
+        assert_eq!(ms(next_backoff(&p, &mut r, t0)), Some(400));
+        assert_eq!(next_backoff(&p, &mut r, t0), None);
+        // Past the window the count starts again.
+        let later = t0 + Duration::from_secs(11);
+        assert_eq!(ms(next_backoff(&p, &mut r, later)), Some(100));
     }
 }

@@ -1,0 +1,187 @@
+//! `ins run`: starts the stages, sequences the modes, writes the solution and the summary.
+//!
+//! [`run`] follows the protocol of the README ("Processes and services"): the supervisor's
+//! ports, the first mode command (history 1, so every stage finds it), the stages (consumers
+//! first; the driver waits until all of them are ready), the start-up handshake, then the
+//! event loop of [`event_loop::Supervisor`] until the data has ended or a fault, and the
+//! summary.
+
+mod event_loop;
+mod ports;
+mod stage_args;
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use ins_messages::{Mode, StageState};
+use ins_runtime::Domain;
+use ins_runtime::cleanup::cleanup_dead_nodes;
+
+use crate::commander::Commander;
+use crate::launch::{LaunchPlan, STAGES, SourcePlan};
+use crate::output::SolutionWriter;
+use crate::process::Children;
+use crate::summary::{print_summary, summary_json};
+use event_loop::Supervisor;
+use ports::Ports;
+pub use stage_args::stage_args;
+
+/// Options of `ins run` beyond the launch file.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Skip the alignment and navigate from this attitude (roll, pitch, heading [deg]).
+    pub initial_attitude: Option<[f64; 3]>,
+    /// Initial velocity East, North, Up [m/s] with `initial_attitude`.
+    pub initial_velocity: [f64; 3],
+}
+
+/// Why a run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RunFailure {
+    /// Setting up the shared memory or a stage failed.
+    #[error("{0}")]
+    Setup(String),
+    /// The run ended in a fault.
+    #[error("{0}")]
+    Fault(String),
+    /// Interrupted by SIGINT/SIGTERM.
+    #[error("interrupted; outputs so far were written")]
+    Interrupted,
+}
+
+/// Runs a checked launch plan. Returns the summary JSON.
+pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, RunFailure> {
+    let domain = open_domain(plan)?;
+    let ports = Ports::open(plan, &domain)?;
+    let aligning = opts.initial_attitude.is_none();
+    let mut commander = Commander::new(&ports.mode, plan.site);
+    first_command(&mut commander, opts);
+    let mut children = start_stages(plan, aligning)?;
+    let simulated = matches!(plan.source, SourcePlan::Sim { .. });
+    let writer = ports
+        .connect(&mut children, aligning, simulated)
+        .and_then(|()| open_writer(plan));
+    let writer = match writer {
+        Ok(w) => w,
+        Err(e) => {
+            children.shutdown(Duration::from_secs(2));
+            let _ = cleanup_dead_nodes(&domain);
+            return Err(e);
+        }
+    };
+    ports.stage.set_state(StageState::Ready);
+    let mut sup = Supervisor::new(plan, &domain, commander, children, writer, aligning);
+    let end = ports
+        .stage
+        .run(&ports.wakeables(), |_wake| sup.step(&ports));
+    sup.stop(&ports);
+    let interrupted = match end {
+        Ok(ins_runtime::RunEnd::Terminated) => true,
+        Ok(_) => false,
+        Err(e) => {
+            sup.fault
+                .get_or_insert(format!("supervisor loop failed: {e}"));
+            false
+        }
+    };
+    let summary = summary_json(&sup.record());
+    if let Some(dir) = &plan.output_dir {
+        let text = serde_json::to_string_pretty(&summary).unwrap_or_default();
+        if let Err(e) = std::fs::write(dir.join("summary.json"), text + "\n") {
+            sup.write_error = Some(format!("summary.json: {e}"));
+        }
+    }
+    print_summary(&summary);
+    if aligning && !sup.aligned() && sup.fault.is_none() && !interrupted {
+        eprintln!(
+            "ins: warning: the data ended during {} before the alignment completed; nothing was \
+             navigated (give more data or shorten the mode plan)",
+            sup.mode().name()
+        );
+    }
+    outcome(&sup, interrupted).map(|()| summary)
+}
+
+/// The run's domain, after removing the dead nodes an earlier run killed with SIGKILL left
+/// (here, in one place).
+fn open_domain(plan: &LaunchPlan) -> Result<Domain, RunFailure> {
+    let domain = Domain::new(&plan.runtime.domain).map_err(|e| RunFailure::Setup(e.to_string()))?;
+    match cleanup_dead_nodes(&domain) {
+        Ok(r) if r.removed > 0 => {
+            eprintln!("ins: removed {} dead node(s) of an earlier run", r.removed)
+        }
+        Ok(_) => {}
+        Err(e) => tracing::warn!("dead-node clean-up: {e}"),
+    }
+    Ok(domain)
+}
+
+/// The first mode command: coarse leveling from sample 0, or Navigate from the given attitude
+/// and velocity when the alignment is skipped.
+fn first_command(commander: &mut Commander, opts: &RunOptions) {
+    match opts.initial_attitude {
+        Some(att) => {
+            let q = ins_navmath::rotation::Euler::new(
+                att[0].to_radians(),
+                att[1].to_radians(),
+                att[2].to_radians(),
+            )
+            .to_quat();
+            commander.command(
+                Mode::Navigate,
+                0,
+                Some(([q.w, q.i, q.j, q.k], opts.initial_velocity)),
+            );
+        }
+        None => commander.command(Mode::CoarseLeveling, 0, None),
+    }
+}
+
+/// Starts the stages, consumers first (the alignment only when aligning); the driver waits
+/// until all of them report ready.
+fn start_stages(plan: &LaunchPlan, aligning: bool) -> Result<Children, RunFailure> {
+    let active: Vec<&str> = STAGES
+        .iter()
+        .copied()
+        .filter(|s| aligning || *s != "alignment")
+        .collect();
+    let stages = active
+        .iter()
+        .map(|name| (plan.stages[*name].clone(), stage_args(plan, name, &active)))
+        .collect();
+    Children::start(stages).map_err(RunFailure::Setup)
+}
+
+fn open_writer(plan: &LaunchPlan) -> Result<SolutionWriter, RunFailure> {
+    let path = plan.output_dir.as_ref().map(|d| d.join("solution.csv"));
+    SolutionWriter::create(path.as_deref())
+        .map_err(|e| RunFailure::Setup(format!("cannot write solution.csv: {e}")))
+}
+
+/// The run's result once the summary is out.
+fn outcome(sup: &Supervisor, interrupted: bool) -> Result<(), RunFailure> {
+    if let Some(e) = &sup.write_error {
+        return Err(RunFailure::Fault(format!("cannot write the outputs: {e}")));
+    }
+    if interrupted {
+        return Err(RunFailure::Interrupted);
+    }
+    if let Some(f) = &sup.fault {
+        return Err(RunFailure::Fault(f.clone()));
+    }
+    if let Some(d) = sup.children.get("driver")
+        && d.last_success == Some(false)
+    {
+        return Err(RunFailure::Fault(format!(
+            "the driver stopped on bad input ({}); the samples before the error were processed",
+            d.last_exit.clone().unwrap_or_default()
+        )));
+    }
+    Ok(())
+}
+
+/// The output directory is created if needed.
+pub fn prepare_output(dir: &PathBuf) -> Result<(), RunFailure> {
+    std::fs::create_dir_all(dir)
+        .map_err(|e| RunFailure::Setup(format!("cannot create {}: {e}", dir.display())))
+}

@@ -1,0 +1,125 @@
+//! The supervisor's own node and ports, and the start-up handshake on its inputs.
+
+use std::time::{Duration, Instant};
+
+use ins_messages::StageId;
+use ins_messages::topics::{
+    AlignmentTopic, HealthTopic, HeartbeatTopic, ModeCommandTopic, NavigationTopic, TruthTopic,
+};
+use ins_runtime::{Domain, Input, Output, Stage, StageOptions, Wakeable};
+
+use super::RunFailure;
+use crate::launch::LaunchPlan;
+use crate::process::{ChildEvent, Children};
+
+/// Longest wait at start-up for the stages' publishers.
+const CONNECT_LIMIT: Duration = Duration::from_secs(30);
+
+/// The supervisor's node, its mode publisher and its inputs.
+pub struct Ports {
+    /// The node (heartbeat, wait loop).
+    pub stage: Stage,
+    /// `supervisor/mode`.
+    pub mode: Output<ModeCommandTopic>,
+    /// `alignment/state`.
+    pub alignment: Input<AlignmentTopic>,
+    /// `navigation/solution`.
+    pub navigation: Input<NavigationTopic>,
+    /// `truth/state`.
+    pub truth: Input<TruthTopic>,
+    /// `health/heartbeat`.
+    pub heartbeats: Input<HeartbeatTopic>,
+    /// `health/status`.
+    pub health: Input<HealthTopic>,
+}
+
+impl Ports {
+    /// Creates the supervisor's node (the one that cleans up dead nodes) and its ports.
+    pub fn open(plan: &LaunchPlan, domain: &Domain) -> Result<Ports, RunFailure> {
+        let mut options = StageOptions::new(StageId::Supervisor, "supervisor", domain.clone());
+        options.cleans_up = true;
+        options.heartbeat_period = Duration::from_millis(plan.runtime.heartbeat_ms);
+        options.lossless_give_up = Duration::from_millis(plan.runtime.lossless_give_up_ms);
+        let setup = |e: ins_runtime::SetupError| RunFailure::Setup(e.to_string());
+        let stage = Stage::new(options).map_err(setup)?;
+        Ok(Ports {
+            mode: stage.publisher::<ModeCommandTopic>().map_err(setup)?,
+            alignment: stage.subscriber::<AlignmentTopic>().map_err(setup)?,
+            navigation: stage.subscriber::<NavigationTopic>().map_err(setup)?,
+            truth: stage.subscriber::<TruthTopic>().map_err(setup)?,
+            heartbeats: stage.subscriber::<HeartbeatTopic>().map_err(setup)?,
+            health: stage.subscriber::<HealthTopic>().map_err(setup)?,
+            stage,
+        })
+    }
+
+    /// The inputs the wait loop sleeps on.
+    pub fn wakeables(&self) -> [&dyn Wakeable; 5] {
+        [
+            &self.alignment,
+            &self.navigation,
+            &self.truth,
+            &self.heartbeats,
+            &self.health,
+        ]
+    }
+
+    /// Waits until the stages' publishers exist and connects to them (the alignment's only
+    /// when aligning, the truth only for the simulator), failing early when a stage exits
+    /// during start-up.
+    pub fn connect(
+        &self,
+        children: &mut Children,
+        aligning: bool,
+        simulated: bool,
+    ) -> Result<(), RunFailure> {
+        let deadline = Instant::now() + CONNECT_LIMIT;
+        let mut inputs: Vec<&dyn Connect> = Vec::new();
+        if aligning {
+            inputs.push(&self.alignment);
+        }
+        inputs.push(&self.navigation);
+        inputs.push(&self.health);
+        if simulated {
+            inputs.push(&self.truth);
+        }
+        for input in inputs {
+            while !input.try_connect(Duration::from_millis(100))? {
+                for ev in children.poll(false) {
+                    if let ChildEvent::Exited { name, status, .. } = ev {
+                        return Err(RunFailure::Setup(format!(
+                            "stage {name} exited during start-up ({status})"
+                        )));
+                    }
+                }
+                if Instant::now() >= deadline {
+                    return Err(RunFailure::Setup(format!(
+                        "no publisher on {} within 30 s: a stage did not start",
+                        input.name()
+                    )));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// An input the start-up connects, for one loop over all of them.
+trait Connect {
+    fn try_connect(&self, slice: Duration) -> Result<bool, RunFailure>;
+    fn name(&self) -> String;
+}
+
+impl<T: ins_messages::Topic> Connect for Input<T> {
+    fn try_connect(&self, slice: Duration) -> Result<bool, RunFailure> {
+        match self.connect(slice) {
+            Ok(()) => Ok(true),
+            Err(ins_runtime::ReceiveError::NoPublisher { .. }) => Ok(false),
+            Err(ins_runtime::ReceiveError::Interrupted) => Err(RunFailure::Interrupted),
+            Err(e) => Err(RunFailure::Setup(e.to_string())),
+        }
+    }
+    fn name(&self) -> String {
+        self.service_name().to_string()
+    }
+}

@@ -1,0 +1,108 @@
+//! The command line the supervisor gives each stage: the runtime options of the launch
+//! file, the stage's own options from the plan, then the launch file's `args` for the stage.
+
+use crate::launch::{LaunchPlan, SourcePlan};
+
+/// The arguments the supervisor gives a stage.
+pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String> {
+    let rt = &plan.runtime;
+    let mut a: Vec<String> = vec![
+        "--domain".into(),
+        rt.domain.clone(),
+        "--instance".into(),
+        name.into(),
+        "--heartbeat-ms".into(),
+        rt.heartbeat_ms.to_string(),
+        "--lossless-give-up-ms".into(),
+        rt.lossless_give_up_ms.to_string(),
+        "--log-format".into(),
+        match rt.log_format {
+            ins_runtime::logging::LogFormat::Human => "human".into(),
+            ins_runtime::logging::LogFormat::Json => "json".into(),
+        },
+    ];
+    let (lat, lon, h) = plan.site;
+    let site = |a: &mut Vec<String>| {
+        a.extend([
+            "--lat".into(),
+            lat.to_string(),
+            "--lon".into(),
+            lon.to_string(),
+            "--height".into(),
+            h.to_string(),
+        ]);
+    };
+    match name {
+        "driver" => {
+            match &plan.source {
+                SourcePlan::Sim {
+                    grade,
+                    duration_s,
+                    rate_hz,
+                    attitude_deg,
+                    seed,
+                } => {
+                    a.extend(["--sim".into(), "stationary".into()]);
+                    site(&mut a);
+                    a.extend([
+                        "--attitude".into(),
+                        format!(
+                            "{},{},{}",
+                            attitude_deg[0], attitude_deg[1], attitude_deg[2]
+                        ),
+                        "--duration-s".into(),
+                        duration_s.to_string(),
+                        "--rate-hz".into(),
+                        rate_hz.to_string(),
+                        "--grade".into(),
+                        grade.clone(),
+                        "--seed".into(),
+                        seed.to_string(),
+                    ]);
+                }
+                SourcePlan::Replay { path, format } => {
+                    a.extend(["--imu".into(), path.display().to_string()]);
+                    if let Some(f) = format {
+                        a.extend(["--imu-format".into(), f.clone()]);
+                    }
+                }
+            }
+            if let Some(b) = &plan.baro {
+                a.extend(["--baro".into(), b.display().to_string()]);
+            }
+            if let Some(s) = plan.speed {
+                a.extend(["--speed".into(), s.to_string()]);
+            }
+            let mut ready: Vec<String> = active
+                .iter()
+                .filter(|s| **s != "driver")
+                .map(|s| s.to_string())
+                .collect();
+            ready.push("supervisor".into());
+            a.extend(["--wait-ready".into(), ready.join(",")]);
+        }
+        "alignment" => {
+            site(&mut a);
+            a.extend([
+                "--checkpoint-s".into(),
+                plan.mode_plan.checkpoint_s.to_string(),
+            ]);
+        }
+        "navigation" if plan.baro.is_some() => a.push("--baro".into()),
+        "health" => {
+            a.extend([
+                "--stale-after-ms".into(),
+                rt.stale_after_ms.to_string(),
+                "--imu-timeout-ms".into(),
+                plan.mode_plan.imu_stopped_ms.to_string(),
+            ]);
+            if plan.speed.is_none() {
+                // As fast as possible, samples wait in the queues by design.
+                a.extend(["--latency-limit-ms".into(), "0".into()]);
+            }
+        }
+        _ => {}
+    }
+    a.extend(plan.stages[name].args.iter().cloned());
+    a
+}
