@@ -1,0 +1,251 @@
+//! The command line of `ins-driver`: [`DriverCli`], its value enums, the argument parsers
+//! and the exit-status help text.
+
+use std::path::PathBuf;
+
+use clap::{Parser, ValueEnum};
+use ins_navmath::rotation::Euler;
+use ins_runtime::StageArgs;
+
+#[cfg(doc)]
+use super::open::road_script;
+use crate::pacer::Pace;
+use crate::replay::Format;
+
+/// The exit statuses, as shown by `ins-driver --help`.
+pub const EXIT_STATUS_HELP: &str = "\
+Exit status:
+  0   end of the input or of the simulation, or terminated by SIGINT/SIGTERM
+  1   set-up or runtime error (shared memory, consumers not ready, truth file)
+  2   bad command-line arguments
+  10  an input file cannot be read          11  missing or bad header
+  12  malformed line                        13  NaN or infinity
+  14  time not increasing                   15  gap (with --on-error stop)
+  16  value beyond the sensor range         20  unusable simulation parameters
+Input errors are reported as FILE:LINE: PROBLEM; what was published before stays valid and
+every stream is ended with an end-of-stream sample flagged as a stream error.
+
+Examples:
+  ins-driver --imu lasergyro.imu --wait-ready calibration,health,alignment,ins
+  ins-driver --sim stationary --lat 34.2 --height 380 --attitude 0.3,0.8,90.6 \\
+             --grade tactical --duration-s 600 --rate-hz 100 --realtime
+  ins-driver --imu run.csv --baro baro.csv --on-error skip --speed 10";
+
+/// File format of `--imu`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum FormatArg {
+    /// Project CSV (`t,dthx,dthy,dthz,dvx,dvy,dvz`).
+    Csv,
+    /// PSINS SIMU `.imu` text.
+    Psins,
+    /// KF-GINS IMU text (front-right-down).
+    Kfgins,
+}
+
+impl From<FormatArg> for Format {
+    fn from(f: FormatArg) -> Format {
+        match f {
+            FormatArg::Csv => Format::Csv,
+            FormatArg::Psins => Format::Psins,
+            FormatArg::Kfgins => Format::KfGins,
+        }
+    }
+}
+
+/// Simulated motion.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum SimKind {
+    /// At rest at the site with the given attitude.
+    Stationary,
+    /// A scripted drive: 120 s at rest, accelerate, a right turn, a vibrating climb, brake
+    /// (see [`road_script`]).
+    Road,
+}
+
+/// Sensor grade of the simulation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum GradeArg {
+    /// Navigation grade (0.01 °/h, 50 µg).
+    Navigation,
+    /// Tactical grade (1 °/h, 300 µg).
+    Tactical,
+    /// Consumer MEMS (360 °/h, 5 mg).
+    Consumer,
+    /// No sensor errors: the exact increments.
+    Perfect,
+}
+
+/// What to do with bad input lines.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum OnError {
+    /// Stop at the first bad line (exit status 10–16).
+    Stop,
+    /// Skip bad lines, count them and flag the next sample as following a gap.
+    Skip,
+}
+
+/// Command line of `ins-driver`.
+#[derive(Debug, Clone, Parser)]
+#[command(
+    name = "ins-driver",
+    about = "The IMU sample source of the INS: replays a recorded file or simulates an IMU, \
+             and publishes raw IMU samples, simulation truth and height aiding",
+    after_help = EXIT_STATUS_HELP
+)]
+pub struct DriverCli {
+    /// Stage options.
+    #[command(flatten)]
+    pub stage: StageArgs,
+
+    /// Replay this recorded IMU file instead of simulating.
+    #[arg(long, value_name = "PATH", help_heading = "Replay")]
+    pub imu: Option<PathBuf>,
+    /// Format of --imu [default: from the extension: .csv, .imu (psins), .txt (kfgins)].
+    #[arg(long, value_enum, requires = "imu", help_heading = "Replay")]
+    pub imu_format: Option<FormatArg>,
+    /// Bad input lines: stop (exit 10–16) or skip and count.
+    #[arg(long, value_enum, default_value_t = OnError::Stop, help_heading = "Replay")]
+    pub on_error: OnError,
+
+    /// Simulated motion (when no --imu is given).
+    #[arg(long, alias = "scenario", value_enum, default_value_t = SimKind::Stationary,
+          help_heading = "Simulation")]
+    pub sim: SimKind,
+    /// Latitude of the site [deg].
+    #[arg(
+        long,
+        default_value_t = 45.0,
+        allow_negative_numbers = true,
+        help_heading = "Simulation"
+    )]
+    pub lat: f64,
+    /// Longitude of the site [deg].
+    #[arg(
+        long,
+        default_value_t = 10.0,
+        allow_negative_numbers = true,
+        help_heading = "Simulation"
+    )]
+    pub lon: f64,
+    /// Height of the site above the ellipsoid [m].
+    #[arg(
+        long,
+        default_value_t = 100.0,
+        allow_negative_numbers = true,
+        help_heading = "Simulation"
+    )]
+    pub height: f64,
+    /// Attitude ROLL,PITCH,HEADING [deg] (road: only the heading is used).
+    #[arg(long, value_name = "ROLL,PITCH,HEADING", default_value = "0,0,0",
+          value_parser = parse_attitude, allow_hyphen_values = true,
+          help_heading = "Simulation")]
+    pub attitude: Euler,
+    /// Length of the simulation [s] [default: 60 at rest, the script's length for road].
+    #[arg(long, help_heading = "Simulation")]
+    pub duration_s: Option<f64>,
+    /// Sample rate of the simulation [Hz], 50–2000.
+    #[arg(long, default_value_t = 100.0, help_heading = "Simulation")]
+    pub rate_hz: f64,
+    /// Sensor grade of the simulation.
+    #[arg(long, value_enum, default_value_t = GradeArg::Navigation, help_heading = "Simulation")]
+    pub grade: GradeArg,
+    /// Seed of the sensor errors and noise.
+    #[arg(long, default_value_t = 1, help_heading = "Simulation")]
+    pub seed: u64,
+    /// Write the simulation truth to this CSV file.
+    #[arg(long, value_name = "PATH", help_heading = "Simulation")]
+    pub truth_csv: Option<PathBuf>,
+
+    /// Height aiding CSV (`t,h_m`, `#` comments), published interleaved in time.
+    #[arg(long, value_name = "PATH", help_heading = "Aiding")]
+    pub baro: Option<PathBuf>,
+    /// 1σ of the height aiding [m].
+    #[arg(long, default_value_t = 1.0, help_heading = "Aiding")]
+    pub baro_sigma_m: f64,
+
+    /// Publish in real time (sample time = wall time) [default: as fast as the consumers
+    /// take the samples].
+    #[arg(long, conflicts_with = "speed", help_heading = "Pacing")]
+    pub realtime: bool,
+    /// Publish at this multiple of real time (e.g. 10, or 0.5).
+    #[arg(long, value_parser = parse_speed, help_heading = "Pacing")]
+    pub speed: Option<f64>,
+    /// Instances that must report Ready before the first sample (comma-separated).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "A,B,C",
+        help_heading = "Pacing"
+    )]
+    pub wait_ready: Vec<String>,
+    /// Longest wait for --wait-ready [s].
+    #[arg(long, default_value_t = 30.0, help_heading = "Pacing")]
+    pub ready_timeout_s: f64,
+}
+
+fn parse_attitude(text: &str) -> Result<Euler, String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != 3 {
+        return Err(format!(
+            "expected ROLL,PITCH,HEADING in degrees, got `{text}`"
+        ));
+    }
+    let mut v = [0.0; 3];
+    for (slot, part) in v.iter_mut().zip(&parts) {
+        *slot = part
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| format!("`{part}` is not a finite number of degrees"))?;
+    }
+    Ok(Euler::from_degrees(v[0], v[1], v[2]))
+}
+
+fn parse_speed(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(f) if f.is_finite() && f > 0.0 => Ok(f),
+        _ => Err(format!("`{text}` is not a positive speed factor")),
+    }
+}
+
+impl DriverCli {
+    /// The pacing asked for.
+    pub fn pace(&self) -> Pace {
+        match (self.realtime, self.speed) {
+            (true, _) => Pace::RealTime,
+            (false, Some(f)) => Pace::Speed(f),
+            (false, None) => Pace::AsFastAsPossible,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cli_parses_and_validates() {
+        let cli = DriverCli::try_parse_from([
+            "ins-driver",
+            "--attitude",
+            "2,-1,30",
+            "--wait-ready",
+            "a,b",
+            "--speed",
+            "2.5",
+        ])
+        .unwrap();
+        assert!((cli.attitude.pitch - (-1f64).to_radians()).abs() < 1e-15);
+        assert_eq!(cli.wait_ready, ["a", "b"]);
+        assert_eq!(cli.pace(), Pace::Speed(2.5));
+        assert!(DriverCli::try_parse_from(["ins-driver", "--speed", "0"]).is_err());
+        assert!(DriverCli::try_parse_from(["ins-driver", "--attitude", "1,2"]).is_err());
+        assert!(DriverCli::try_parse_from(["ins-driver", "--realtime", "--speed", "2"]).is_err());
+        let neg = DriverCli::try_parse_from(["ins-driver", "--attitude", "-1.5,-2,37"]).unwrap();
+        assert!((neg.attitude.roll - (-1.5f64).to_radians()).abs() < 1e-15);
+        let south = DriverCli::try_parse_from(["ins-driver", "--lat", "-33.9"]).unwrap();
+        assert_eq!(south.lat, -33.9);
+        let road = DriverCli::try_parse_from(["ins-driver", "--scenario", "road"]).unwrap();
+        assert_eq!(road.sim, SimKind::Road);
+    }
+}

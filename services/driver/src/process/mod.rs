@@ -1,0 +1,159 @@
+//! The `ins-driver` process: a thin loop over [`Source`] that publishes
+//!
+//! - `ins/v1/imu/raw` ([`RawImu`]) for every sample, lossless by default (a full consumer
+//!   blocks the driver, which is what a replay wants);
+//! - `ins/v1/truth/state` ([`TruthSample`]) for every simulated sample, with the header of its
+//!   IMU sample;
+//! - `ins/v1/aiding/height` ([`HeightAiding`]) from `--baro`, each measurement published just
+//!   before the first IMU sample whose time exceeds it.
+//!
+//! Start-up follows the protocol of the README: publishers first, then `--wait-ready` (every
+//! listed instance must report Ready), then data. A stream with nothing to carry (no truth in
+//! a replay, no `--baro`, a height file read to its end) is ended at once, so consumers never
+//! wait on it. At the end, on an input error or on SIGINT/SIGTERM every stream still open gets
+//! its end-of-stream sample (with [`HEADER_STREAM_ERROR`] after an input error), so
+//! downstream stages flush and finish.
+//!
+//! [`main`] maps the outcome to the exit status (see [`EXIT_STATUS_HELP`]).
+//!
+//! [`Source`]: crate::source::Source
+//! [`RawImu`]: ins_messages::RawImu
+//! [`TruthSample`]: ins_messages::TruthSample
+//! [`HeightAiding`]: ins_messages::HeightAiding
+//! [`HEADER_STREAM_ERROR`]: ins_messages::HEADER_STREAM_ERROR
+
+mod cli;
+mod open;
+mod outputs;
+mod stream;
+mod summary;
+mod wire;
+
+use std::time::Duration;
+
+use ins_messages::{StageId, StageState};
+use ins_runtime::Stage;
+
+use crate::baro::BaroReader;
+use crate::error::ReplayError;
+use crate::pacer::Pacer;
+use crate::sim::SimError;
+use crate::truth::TruthCsvWriter;
+use outputs::Outputs;
+use stream::Driver;
+
+pub use cli::{DriverCli, EXIT_STATUS_HELP, FormatArg, GradeArg, OnError, SimKind};
+pub use open::{open_source, road_script};
+pub use summary::Summary;
+pub use wire::{raw_imu, truth_sample, wire_status};
+
+/// Why the driver stopped early.
+#[derive(Debug, thiserror::Error)]
+pub enum DriverError {
+    /// Bad input (IMU or height file): `file:line: problem`.
+    #[error("{0}")]
+    Input(#[from] ReplayError),
+    /// The simulation cannot run with these parameters.
+    #[error("simulation: {0}")]
+    Sim(#[from] SimError),
+    /// Shared memory, consumers not ready, the truth file, a failed send.
+    #[error("{0}")]
+    Setup(String),
+}
+
+impl DriverError {
+    /// Process exit status (see [`EXIT_STATUS_HELP`]).
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            DriverError::Input(e) => e.exit_code(),
+            DriverError::Sim(e) => e.exit_code(),
+            DriverError::Setup(_) => 1,
+        }
+    }
+}
+
+fn setup(context: &str) -> impl Fn(&dyn std::fmt::Display) -> DriverError + '_ {
+    move |e| DriverError::Setup(format!("{context}: {e}"))
+}
+
+/// Runs the driver and returns its exit status, printing the final report (and any error)
+/// on stderr. This is the whole of `main`.
+pub fn main(cli: DriverCli) -> i32 {
+    let (summary, result) = run(&cli);
+    if let Some(s) = &summary {
+        eprintln!("ins-driver: {s}");
+    }
+    match result {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("ins-driver: error: {e}");
+            e.exit_code()
+        }
+    }
+}
+
+/// Runs the driver: returns what was published (once the stage is up) and the outcome.
+pub fn run(cli: &DriverCli) -> (Option<Summary>, Result<(), DriverError>) {
+    if let Err(e) = Pacer::new(cli.pace()) {
+        return (None, Err(DriverError::Setup(e.to_string())));
+    }
+    // Open the inputs first: an input error is reported even if the shared memory is broken,
+    // but the streams are still ended below so that consumers finish.
+    let source = open_source(cli);
+    let baro = cli.baro.as_ref().map(BaroReader::open).transpose();
+    let truth_csv = match cli
+        .truth_csv
+        .as_ref()
+        .map(TruthCsvWriter::create)
+        .transpose()
+    {
+        Ok(w) => w,
+        Err(e) => {
+            let path = cli.truth_csv.as_ref().map(|p| p.display().to_string());
+            return (
+                None,
+                Err(DriverError::Setup(format!(
+                    "cannot create the truth file {}: {e}",
+                    path.unwrap_or_default()
+                ))),
+            );
+        }
+    };
+    let stage = match Stage::new(cli.stage.init(StageId::Driver)) {
+        Ok(s) => s,
+        Err(e) => {
+            let err = source.err().or(baro.err().map(DriverError::from));
+            return (None, Err(err.unwrap_or(DriverError::Setup(e.to_string()))));
+        }
+    };
+    let mut outputs = match Outputs::new(&stage) {
+        Ok(o) => o,
+        Err(e) => return (None, Err(e)),
+    };
+    stage.set_state(StageState::Ready);
+
+    let names: Vec<&str> = cli.wait_ready.iter().map(String::as_str).collect();
+    let timeout = Duration::from_secs_f64(cli.ready_timeout_s.max(0.0));
+    let input_error = match (source, baro) {
+        (Err(e), _) => Some(e),
+        (_, Err(e)) => Some(e.into()),
+        (Ok(source), Ok(baro)) => {
+            let ready = stage.wait_for_ready(&names, timeout);
+            let mut driver = Driver::new(&stage, &mut outputs, source, baro, truth_csv, cli);
+            return driver.finish(ready);
+        }
+    };
+    // An input could not be opened: let the consumers come (so they see the end), then end
+    // every stream as failed.
+    let _ = stage.wait_for_ready(&names, timeout);
+    let e = input_error.expect("an input error");
+    if let Err(end) = outputs.end_all(0, 0, true) {
+        tracing::error!("ending the streams: {end}");
+    }
+    stage.set_state(StageState::Failed);
+    let summary = Summary {
+        dropped: stage.dropped(),
+        ..Summary::default()
+    };
+    (Some(summary), Err(e))
+}

@@ -1,0 +1,259 @@
+//! The publishing loop: pacing, interleaving of the height aiding, wake-ups of the
+//! subscribers, heartbeats and termination, and the end of the run.
+
+use std::io::BufReader;
+use std::time::{Duration, Instant};
+
+use ins_messages::{Header, HeightAiding, StageState};
+use ins_runtime::{ReceiveError, Stage, mono_ns};
+
+use super::outputs::Outputs;
+use super::summary::{Progress, Summary};
+use super::wire::{raw_imu, truth_sample};
+use super::{DriverCli, DriverError, OnError, setup};
+use crate::baro::{BaroReader, BaroSample};
+use crate::error::ReplayReport;
+use crate::pacer::{Pace, Pacer};
+use crate::source::Source;
+use crate::truth::TruthCsvWriter;
+
+/// Samples between checks of the heartbeat, termination and progress when not pacing.
+const CHECK_EVERY: u64 = 256;
+/// Samples published between wake-ups of the subscribers when not pacing: far fewer than a
+/// subscriber buffer (1024), so a consumer is always woken before its queue fills.
+const WAKE_EVERY: u32 = 64;
+/// Longest single sleep of the pacing, so termination and heartbeats stay timely.
+const SLEEP_SLICE: Duration = Duration::from_millis(100);
+
+/// How the stream ended without an error.
+enum End {
+    Done,
+    Terminated,
+}
+
+/// The state of a run: the inputs, the outputs and where the stream is.
+pub(super) struct Driver<'a> {
+    stage: &'a Stage,
+    outputs: &'a mut Outputs,
+    source: Source,
+    baro: Option<BaroReader<BufReader<std::fs::File>>>,
+    baro_report: ReplayReport,
+    pending_baro: Option<BaroSample>,
+    baro_sigma: f64,
+    truth_csv: Option<TruthCsvWriter<std::io::BufWriter<std::fs::File>>>,
+    pacer: Pacer,
+    paced: bool,
+    skip: bool,
+    next_seq: u64,
+    last_t_ns: i64,
+    logged_baro_skip: bool,
+}
+
+impl<'a> Driver<'a> {
+    /// A driver of `source` (and `baro`) onto `outputs`, set up as `cli` asks; the pacing is
+    /// already validated.
+    pub(super) fn new(
+        stage: &'a Stage,
+        outputs: &'a mut Outputs,
+        source: Source,
+        baro: Option<BaroReader<BufReader<std::fs::File>>>,
+        truth_csv: Option<TruthCsvWriter<std::io::BufWriter<std::fs::File>>>,
+        cli: &DriverCli,
+    ) -> Self {
+        Driver {
+            stage,
+            outputs,
+            source,
+            baro,
+            baro_report: ReplayReport::default(),
+            pending_baro: None,
+            baro_sigma: cli.baro_sigma_m,
+            truth_csv,
+            pacer: Pacer::new(cli.pace()).expect("validated above"),
+            paced: cli.pace() != Pace::AsFastAsPossible,
+            skip: cli.on_error == OnError::Skip,
+            next_seq: 0,
+            last_t_ns: 0,
+            logged_baro_skip: false,
+        }
+    }
+
+    /// Streams (once the consumers are ready), ends the streams, and reports.
+    pub(super) fn finish(
+        &mut self,
+        ready: Result<(), ReceiveError>,
+    ) -> (Option<Summary>, Result<(), DriverError>) {
+        let start = Instant::now();
+        let result = match ready {
+            Ok(()) => self.stream(),
+            Err(ReceiveError::Interrupted) => Ok(End::Terminated),
+            Err(e) => Err(DriverError::Setup(format!("waiting for consumers: {e}"))),
+        };
+        let elapsed_s = start.elapsed().as_secs_f64();
+        let failed = result.is_err();
+        let ended = self.outputs.end_all(self.next_seq, self.last_t_ns, failed);
+        if let Some(w) = self.truth_csv.take()
+            && let Err(e) = w.finish()
+            && !failed
+        {
+            tracing::error!("writing the truth file: {e}");
+        }
+        let terminated = matches!(result, Ok(End::Terminated));
+        self.stage.set_state(match (&result, terminated) {
+            (Err(_), _) => StageState::Failed,
+            (Ok(_), true) => StageState::Stopping,
+            (Ok(_), false) => StageState::Finished,
+        });
+        let summary = Summary {
+            imu: self.next_seq,
+            truth: self.outputs.truth_count,
+            aiding: self.outputs.aiding_count,
+            dropped: self.stage.dropped(),
+            terminated,
+            elapsed_s,
+            replay: self.source.report().cloned(),
+            baro: self.baro.as_ref().map(|_| {
+                let mut r = self.baro_report.clone();
+                r.published = self.outputs.aiding_count;
+                r
+            }),
+        };
+        let result = result.map(|_| ()).and(ended);
+        (Some(summary), result)
+    }
+
+    /// The next height measurement, skipping (and counting) bad lines under the skip policy.
+    fn pull_baro(&mut self) -> Result<Option<BaroSample>, DriverError> {
+        let Some(reader) = self.baro.as_mut() else {
+            return Ok(None);
+        };
+        loop {
+            match reader.next_sample() {
+                None => return Ok(None),
+                Some(Ok(s)) => return Ok(Some(s)),
+                Some(Err(e)) if self.skip && e.kind().skippable() => {
+                    if !std::mem::replace(&mut self.logged_baro_skip, true) {
+                        tracing::warn!("skipping bad height aiding lines; first: {e}");
+                    }
+                    self.baro_report.record(&e);
+                }
+                Some(Err(e)) => return Err(e.into()),
+            }
+        }
+    }
+
+    /// Publishes the pending height measurements earlier than `t_ns` (all with `None`), and
+    /// ends the aiding stream when the file is exhausted.
+    fn publish_baro_before(&mut self, t_ns: Option<i64>) -> Result<(), DriverError> {
+        while let Some(b) = self.pending_baro {
+            if t_ns.is_some_and(|t| b.t_ns >= t) {
+                return Ok(());
+            }
+            let sample = HeightAiding {
+                header: Header {
+                    imu_seq: self.next_seq,
+                    sensor_time_ns: b.t_ns,
+                    origin_mono_ns: mono_ns(),
+                    ..Header::default()
+                },
+                height: b.height_m,
+                sigma: self.baro_sigma,
+            };
+            self.outputs
+                .aiding
+                .publish(sample)
+                .map_err(|e| setup("height aiding")(&e))?;
+            self.outputs.aiding_count += 1;
+            self.pending_baro = self.pull_baro()?;
+            if self.pending_baro.is_none() {
+                self.outputs.end_aiding(self.next_seq, b.t_ns, false)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn stream(&mut self) -> Result<End, DriverError> {
+        let paced = self.paced;
+        // Streams with nothing to carry end now, so no consumer waits on them.
+        if matches!(self.source, Source::Replay(_)) {
+            self.outputs.end_truth(0, 0, false)?;
+        }
+        self.pending_baro = self.pull_baro()?;
+        if self.pending_baro.is_none() {
+            self.outputs.end_aiding(0, 0, false)?;
+        }
+        self.stage.set_state(StageState::Running);
+        let mut progress = Progress::new();
+        let wake_every = if paced { 1 } else { WAKE_EVERY };
+        let mut unwoken = 0u32;
+        let mut truth_unwoken = false;
+        let mut k: u64 = 0;
+        loop {
+            if paced || k.is_multiple_of(CHECK_EVERY) {
+                self.stage.heartbeat_if_due();
+                if self.stage.termination_requested() {
+                    return Ok(End::Terminated);
+                }
+                progress.update(self.source.progress(), k);
+            }
+            k += 1;
+            let Some(item) = self.source.next_sample() else {
+                break;
+            };
+            let (record, truth) = item?;
+            self.publish_baro_before(Some(record.t_ns))?;
+            if paced {
+                let mut wait = self.pacer.wait(record.t_ns, Instant::now());
+                while !wait.is_zero() {
+                    if unwoken > 0 {
+                        self.wake(&mut unwoken, &mut truth_unwoken)?;
+                    }
+                    std::thread::sleep(wait.min(SLEEP_SLICE));
+                    self.stage.heartbeat_if_due();
+                    if self.stage.termination_requested() {
+                        return Ok(End::Terminated);
+                    }
+                    wait = self.pacer.wait(record.t_ns, Instant::now());
+                }
+            }
+            let raw = raw_imu(&record, mono_ns());
+            self.outputs
+                .imu
+                .publish_without_wake(raw)
+                .map_err(|e| setup("raw IMU")(&e))?;
+            if let Some(t) = truth {
+                if self.outputs.truth_open {
+                    self.outputs
+                        .truth
+                        .publish_without_wake(truth_sample(&t, raw.header))
+                        .map_err(|e| setup("truth")(&e))?;
+                    self.outputs.truth_count += 1;
+                    truth_unwoken = true;
+                }
+                if let Some(w) = self.truth_csv.as_mut() {
+                    w.write(&t)
+                        .map_err(|e| setup("writing the truth file")(&e))?;
+                }
+            }
+            self.next_seq = record.seq + 1;
+            self.last_t_ns = record.t_ns;
+            unwoken += 1;
+            if unwoken >= wake_every {
+                self.wake(&mut unwoken, &mut truth_unwoken)?;
+            }
+        }
+        self.wake(&mut unwoken, &mut truth_unwoken)?;
+        self.publish_baro_before(None)?;
+        progress.done(k.saturating_sub(1));
+        Ok(End::Done)
+    }
+
+    fn wake(&self, unwoken: &mut u32, truth_unwoken: &mut bool) -> Result<(), DriverError> {
+        self.outputs.imu.wake().map_err(|e| setup("raw IMU")(&e))?;
+        if std::mem::take(truth_unwoken) {
+            self.outputs.truth.wake().map_err(|e| setup("truth")(&e))?;
+        }
+        *unwoken = 0;
+        Ok(())
+    }
+}
