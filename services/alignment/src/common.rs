@@ -3,7 +3,7 @@
 
 use std::collections::VecDeque;
 
-use ins_driver::ImuRecord;
+use ins_imu::ImuRecord;
 use ins_navmath::rotation::{Euler, rotation_vector_to_quat, wrap_pi};
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
 

@@ -36,7 +36,7 @@
 //! specific forces (rocking and vibration that reach the velocity); slow random walks on the
 //! biases of the configured 1σ per hour.
 
-use ins_driver::ImuRecord;
+use ins_imu::ImuRecord;
 use ins_navmath::earth::{EARTH_RATE, Ellipsoid, earth_rate_n};
 use ins_navmath::rotation::Euler;
 use nalgebra::{Matrix2, SMatrix, SVector, UnitQuaternion, Vector2, Vector3};

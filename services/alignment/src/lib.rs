@@ -14,7 +14,7 @@
 //!
 //! ```no_run
 //! use ins_alignment::{AlignmentConfig, Phase, Site, aligner_by_name};
-//! # fn samples() -> Vec<ins_driver::ImuRecord> { Vec::new() }
+//! # fn samples() -> Vec<ins_imu::ImuRecord> { Vec::new() }
 //! let site = Site::from_degrees(34.246048, 108.909664, 380.0);
 //! let mut aligner = aligner_by_name("loop", site, AlignmentConfig::default()).unwrap();
 //! for sample in samples() {
@@ -42,7 +42,7 @@ pub mod sequencer;
 
 use std::fmt;
 
-use ins_driver::ImuRecord;
+use ins_imu::ImuRecord;
 use ins_navmath::rotation::Euler;
 use nalgebra::UnitQuaternion;
 

@@ -17,7 +17,7 @@
 //! analytic heading: the mean horizontal angular rate seen in the leveled computed frame
 //! during fine leveling is the Earth rate turned by the heading error, φ_U = atan2(S_E, S_N).
 
-use ins_driver::ImuRecord;
+use ins_imu::ImuRecord;
 use ins_navmath::earth::{EARTH_RATE, Ellipsoid, earth_rate_n};
 use ins_navmath::rotation::Euler;
 use nalgebra::{UnitQuaternion, Vector2, Vector3};

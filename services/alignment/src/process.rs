@@ -10,7 +10,7 @@ use std::collections::VecDeque;
 use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
-use ins_driver::ImuRecord;
+use ins_imu::ImuRecord;
 use ins_messages::topics::{AlignmentTopic, CorrectedImuTopic, ModeCommandTopic};
 use ins_messages::{
     ALIGN_CHECKPOINT, ALIGN_CONVERGED, ALIGN_DEGRADED, ALIGN_MOTION_DETECTED, ALIGN_REFUSED,

@@ -33,7 +33,7 @@
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use ins_driver::{Format, Replay, ReplayConfig};
+use ins_imu::{Format, Replay, ReplayConfig};
 use ins_navmath::earth::{EARTH_RATE, Ellipsoid, earth_rate_n};
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use serde::Deserialize;
@@ -195,7 +195,7 @@ pub enum PlanError {
         /// The position's name.
         position: String,
         /// The replay error (names file and line).
-        source: ins_driver::ReplayError,
+        source: ins_imu::ReplayError,
     },
     /// The positions cannot separate some terms.
     #[error("the positions cannot separate: {}", terms.join("; "))]

@@ -3,8 +3,8 @@
 use std::path::{Path, PathBuf};
 
 use ins_calibration::{Calibration, DEG_PER_H, MICRO_G, PlanError, TriadErrors, calibrate_plan};
-use ins_driver::ImuRecord;
-use ins_driver::record::ImuCsvWriter;
+use ins_imu::ImuRecord;
+use ins_imu::record::ImuCsvWriter;
 use ins_navmath::earth::{Ellipsoid, earth_rate_n};
 use nalgebra::{Matrix3, Vector3};
 

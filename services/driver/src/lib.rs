@@ -1,9 +1,7 @@
 //! `ins-driver`: the only source of IMU samples for the rest of the system.
 //!
-//! - [`replay`]: streaming readers of recorded files (project CSV, PSINS `.imu`, KF-GINS text)
-//!   with a stop or skip-and-count [`ErrorPolicy`] and a [`ReplayReport`].
-//! - [`record`]: the [`ImuRecord`] every source yields (increments Δθ, Δv in body RFU), its
-//!   [`status`] bits, and [`ImuCsvWriter`] for the project CSV.
+//! Its own modules:
+//!
 //! - [`sensor`]: sensor error models (bias, scale, misalignment, white noise, Gauss–Markov,
 //!   quantization, saturation) and the navigation / tactical / consumer-MEMS presets.
 //! - [`trajectory`]: scripted segment motion (hold, accelerate, turn, climb, vibration) on
@@ -12,9 +10,17 @@
 //!   [`truth`]: the truth CSV writer.
 //! - [`source`]: [`Source`], replay or simulation behind one `next_sample()`.
 //! - [`pacer`]: [`Pacer`], real-time or speed-factor pacing on sample time.
+//! - [`process`]: the `ins-driver` process (command line, publishing, end of stream).
+//!
+//! Re-exported from `ins-imu` (the record and the recorded-file formats) under the paths they
+//! had here before:
+//!
+//! - [`replay`]: streaming readers of recorded files (project CSV, PSINS `.imu`, KF-GINS text)
+//!   with a stop or skip-and-count [`ErrorPolicy`] and a [`ReplayReport`].
+//! - [`record`]: the [`ImuRecord`] every source yields (increments Δθ, Δv in body RFU), its
+//!   [`status`] bits, and [`ImuCsvWriter`] for the project CSV.
 //! - [`error`]: [`ReplayError`] with `file:line: problem` messages and exit statuses.
 //! - [`baro`]: the height aiding CSV reader.
-//! - [`process`]: the `ins-driver` process (command line, publishing, end of stream).
 //!
 //! The process (IPC, back-pressure, progress display) is a thin loop over [`Source`]: see the
 //! example in [`source`].
@@ -55,17 +61,15 @@
 //! }
 //! ```
 
-pub mod baro;
-pub mod error;
 pub mod pacer;
 pub mod process;
-pub mod record;
-pub mod replay;
 pub mod sensor;
 pub mod sim;
 pub mod source;
 pub mod trajectory;
 pub mod truth;
+
+pub use ins_imu::{baro, error, record, replay};
 
 pub use error::{ErrorKind, ErrorPolicy, ReplayError, ReplayReport};
 pub use pacer::{InvalidSpeed, Pace, Pacer};

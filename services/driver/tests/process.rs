@@ -15,7 +15,7 @@ const LONG: Duration = Duration::from_secs(60);
 
 fn fixture(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
+        .join("../imu/tests/fixtures")
         .join(name)
 }
 

@@ -31,7 +31,7 @@ fn bin_dir() -> PathBuf {
 
 fn fixture(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../driver/tests/fixtures")
+        .join("../imu/tests/fixtures")
         .join(name)
 }
 

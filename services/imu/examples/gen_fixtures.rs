@@ -1,7 +1,7 @@
 //! Writes the replay test fixtures in `tests/fixtures/` from physics: a stationary IMU at a
 //! known site and attitude sees f^b = C_n^b [0, 0, g] and ω^b = C_n^b ω_ie^n, so its exact
 //! increments over dt are f^b dt and ω^b dt. Bad-input fixtures are copies with one line
-//! corrupted. Run once: `cargo run -p ins-driver --example gen_fixtures`.
+//! corrupted. Run once: `cargo run -p ins-imu --example gen_fixtures`.
 
 use std::fmt::Write as _;
 

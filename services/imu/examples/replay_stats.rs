@@ -1,10 +1,10 @@
 //! Replay a file and print the mean specific force and rate, the report and the reading rate.
 //!
-//! `cargo run --release -p ins-driver --example replay_stats -- FILE`
+//! `cargo run --release -p ins-imu --example replay_stats -- FILE`
 
 use std::time::Instant;
 
-use ins_driver::{Format, Replay, ReplayConfig};
+use ins_imu::{Format, Replay, ReplayConfig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let path = std::env::args().nth(1).ok_or("usage: replay_stats FILE")?;

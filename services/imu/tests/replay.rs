@@ -1,7 +1,7 @@
 //! Replay readers checked through physics on static fixtures and the real lasergyro file,
 //! and the bad-input fixtures against their documented errors and exit statuses.
 
-use ins_driver::{ErrorKind, ErrorPolicy, Format, ImuRecord, Replay, ReplayConfig, status};
+use ins_imu::{ErrorKind, ErrorPolicy, Format, ImuRecord, Replay, ReplayConfig, status};
 
 const EARTH_RATE: f64 = 7.292115e-5;
 
@@ -142,7 +142,7 @@ fn lasergyro_real_recording() {
 }
 
 /// First error of a replay under the Stop policy; samples before it must be intact.
-fn first_error(name: &str, format: Format) -> (usize, ins_driver::ReplayError) {
+fn first_error(name: &str, format: Format) -> (usize, ins_imu::ReplayError) {
     let mut published = 0;
     let replay = Replay::open(fixture(name), format, ReplayConfig::default());
     let replay = match replay {
@@ -360,7 +360,7 @@ fn skip_and_count_reports_every_problem() {
 #[test]
 fn csv_round_trip_through_writer() {
     let (records, _) = read_all(&fixture("static.csv"), Format::Csv);
-    let mut w = ins_driver::ImuCsvWriter::new(Vec::new()).unwrap();
+    let mut w = ins_imu::ImuCsvWriter::new(Vec::new()).unwrap();
     for r in &records {
         w.write(r).unwrap();
     }
@@ -408,31 +408,6 @@ fn nominal_interval_from_option_and_median() {
 }
 
 #[test]
-fn source_wraps_replay_with_progress() {
-    let mut source =
-        ins_driver::Source::open_replay(fixture("static.imu"), None, ReplayConfig::default())
-            .unwrap();
-    assert!((source.nominal_dt() - 0.01).abs() < 1e-15);
-    let mut n = 0;
-    let mut last_progress = 0.0;
-    while let Some(item) = source.next_sample() {
-        let (_, truth) = item.unwrap();
-        assert!(truth.is_none());
-        let p = source.progress().unwrap();
-        assert!(p >= last_progress);
-        last_progress = p;
-        n += 1;
-    }
-    assert_eq!(n, 300);
-    assert_eq!(last_progress, 1.0);
-    assert_eq!(source.report().unwrap().published, 300);
-    let e = ins_driver::Source::open_replay(fixture("static.dat"), None, ReplayConfig::default())
-        .err()
-        .unwrap();
-    assert_eq!(e.kind(), ErrorKind::Header);
-}
-
-#[test]
 fn bad_configuration_is_refused() {
     for config in [
         ReplayConfig {
@@ -448,7 +423,7 @@ fn bad_configuration_is_refused() {
             ..ReplayConfig::default()
         },
         ReplayConfig {
-            limits: ins_driver::RangeLimits {
+            limits: ins_imu::RangeLimits {
                 max_rate: f64::NAN,
                 max_specific_force: 100.0,
             },

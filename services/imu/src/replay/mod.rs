@@ -26,7 +26,7 @@
 //! in [`Replay::report`].
 //!
 //! ```no_run
-//! use ins_driver::{Format, Replay, ReplayConfig};
+//! use ins_imu::{Format, Replay, ReplayConfig};
 //!
 //! let path = "lasergyro.imu";
 //! let mut replay = Replay::open(path, Format::detect(path).unwrap(), ReplayConfig::default())?;
@@ -38,7 +38,7 @@
 //!     let _ = sample.dtheta;
 //! }
 //! eprintln!("{}", replay.report());
-//! # Ok::<(), ins_driver::ReplayError>(())
+//! # Ok::<(), ins_imu::ReplayError>(())
 //! ```
 
 pub(crate) mod lines;

@@ -247,7 +247,10 @@ impl ReplayReport {
         self.counts.iter().sum()
     }
 
-    pub(crate) fn record(&mut self, error: &ReplayError) {
+    /// Counts `error` under its kind and keeps its message if it is the first of that kind
+    /// (for readers outside this crate that skip and count the same way, e.g. the driver's
+    /// height aiding).
+    pub fn record(&mut self, error: &ReplayError) {
         let i = error.kind().index();
         self.counts[i] += 1;
         if self.first[i].is_none() {

@@ -7,7 +7,7 @@
 //! per measurement with strictly increasing `t`.
 //!
 //! ```
-//! use ins_driver::baro::BaroReader;
+//! use ins_imu::baro::BaroReader;
 //!
 //! let text = "# baro\nt,h_m\n0.5,100.2\n1.0,100.1\n";
 //! let mut baro = BaroReader::from_reader(text.as_bytes(), "baro.csv".into()).unwrap();

@@ -60,8 +60,9 @@ impl ImuRecord {
     }
 }
 
-/// Seconds to integer nanoseconds, rounded to the nearest.
-pub(crate) fn seconds_to_ns(t: f64) -> i64 {
+/// Seconds to integer nanoseconds, rounded to the nearest (the time base of
+/// [`ImuRecord::t_ns`]; the simulator uses it too).
+pub fn seconds_to_ns(t: f64) -> i64 {
     (t * 1e9).round() as i64
 }
 
