@@ -7,5 +7,5 @@ use ins_attitude::process::{Cli, run};
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    ins_navigation::shared::exit_code("ins-attitude", run(&cli))
+    ins_stagekit::exit_code("ins-attitude", run(&cli))
 }

@@ -6,11 +6,11 @@ use std::time::{Duration, Instant};
 use clap::{Parser, ValueEnum};
 use ins_messages::topics::{AttitudeTopic, CorrectedImuTopic, ModeCommandTopic, NavigationTopic};
 use ins_messages::{StageId, StageState};
-use ins_navigation::process::MechanizationArg;
-pub use ins_navigation::shared::ProcessError;
-use ins_navigation::shared::offer_own_history;
 use ins_navmath::{ConingOrder, StrapdownConfig};
 use ins_runtime::{Flow, RunEnd, Stage, StageArgs};
+use ins_stagekit::{MechanizationArg, offer_own_history};
+
+pub use ins_stagekit::ProcessError;
 
 use crate::stage::{AttitudeOptions, AttitudeStage, Progress};
 

@@ -20,9 +20,9 @@ use ins_messages::{
     AttitudeSample, CorrectedImu, HEADER_END_OF_STREAM, HEADER_STREAM_ERROR, Header, IMU_INVALID,
     Mode, ModeCommand, NavSolution,
 };
-pub use ins_navigation::shared::StageError;
-use ins_navigation::shared::{NavigateStart as Start, quat};
 use ins_navmath::{AttitudeUpdate, FrameRatePredictor, NavigationUpdate, StrapdownConfig};
+pub use ins_stagekit::StageError;
+use ins_stagekit::{NavigateStart as Start, quat};
 use nalgebra::Vector3;
 
 /// Options of the stage logic.
@@ -165,7 +165,7 @@ impl AttitudeStage {
         if sol.header.is_end_of_stream() {
             return;
         }
-        let Some(st) = ins_navigation::state::decode(sol) else {
+        let Some(st) = ins_stagekit::state::decode(sol) else {
             self.errors += 1;
             if !self.logged_bad_feedback {
                 self.logged_bad_feedback = true;
@@ -261,7 +261,7 @@ impl AttitudeStage {
             .restore_nav
             .filter(|n| n.header.imu_seq >= start.imu_seq)
         {
-            let st = ins_navigation::state::decode(&sol).expect("checked when received");
+            let st = ins_stagekit::state::decode(&sol).expect("checked when received");
             let nav = NavigationUpdate::from_state(self.opts.config, st);
             let q = nav.attitude_to_nav_frame(&quat(&sol.q_bn));
             self.att = Some(AttitudeUpdate::new(

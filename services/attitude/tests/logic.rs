@@ -162,9 +162,9 @@ fn lag_uses_the_latest_solution_at_or_before_k_minus_l_and_waits_for_it() {
     att.on_navigation(&sols[1]);
     other.on_navigation(&sols[1]);
     let mut wild = sols[2];
-    let mut st = ins_navigation::state::decode(&wild).unwrap();
+    let mut st = ins_stagekit::state::decode(&wild).unwrap();
     st.v_n = [300.0, -200.0, 0.0];
-    ins_navigation::state::encode(&st, &mut wild);
+    ins_stagekit::state::encode(&st, &mut wild);
     other.on_navigation(&wild);
     let (a, _) = run(&mut att);
     let (b, _) = run(&mut other);

@@ -7,15 +7,15 @@
 //! one, with the frame rate ω_in^n and the complete navigation state that the attitude stage
 //! feeds back (README "Frame-rate feedback") and a restarted stage resumes from.
 //!
-//! - [`state`]: the navigation state in `NavSolution::state` (layout and version);
 //! - [`stage`]: the stage logic without IPC ([`NavigationStage`]): start at the Navigate
 //!   command, height-aiding watermark, gaps, restart;
-//! - [`process`]: the process wiring over `ins-runtime` and its command line;
-//! - [`shared`]: what the attitude stage (`ins-attitude`) shares with this one.
+//! - [`process`]: the process wiring over `ins-runtime` and its command line.
+//!
+//! What the attitude stage (`ins-attitude`) shares with this one (the Navigate start, the
+//! navigation-state codec `ins_stagekit::state`, the errors and exit status) is in
+//! `ins-stagekit`.
 
 pub mod process;
-pub mod shared;
 pub mod stage;
-pub mod state;
 
 pub use stage::{NavigationOptions, NavigationStage, Progress, StageError};

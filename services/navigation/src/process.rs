@@ -3,33 +3,16 @@
 
 use std::time::{Duration, Instant};
 
-use clap::{Parser, ValueEnum};
+use clap::Parser;
 use ins_messages::StageId;
 use ins_messages::topics::{AttitudeTopic, HeightAidingTopic, ModeCommandTopic, NavigationTopic};
-use ins_navmath::{Mechanization, StrapdownConfig};
+use ins_navmath::StrapdownConfig;
 use ins_runtime::{Flow, Input, RunEnd, Stage, StageArgs, Wakeable};
+use ins_stagekit::{MechanizationArg, offer_own_history};
 
-pub use crate::shared::ProcessError;
-use crate::shared::offer_own_history;
+pub use ins_stagekit::ProcessError;
+
 use crate::stage::{NavigationOptions, NavigationStage, Progress};
-
-/// Mechanization frame on the command line.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum MechanizationArg {
-    /// Wander azimuth ("all-world"), valid at the poles.
-    Wander,
-    /// Local-level ENU (not usable at the poles).
-    LocalLevel,
-}
-
-impl From<MechanizationArg> for Mechanization {
-    fn from(m: MechanizationArg) -> Self {
-        match m {
-            MechanizationArg::Wander => Mechanization::WanderAzimuth,
-            MechanizationArg::LocalLevel => Mechanization::LocalLevel,
-        }
-    }
-}
 
 /// Command line of `ins-navigation`.
 #[derive(Debug, Parser)]

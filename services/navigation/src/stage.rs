@@ -22,9 +22,8 @@ use ins_messages::{
 use ins_navmath::{HeightMode, NavigationUpdate, StrapdownConfig};
 use nalgebra::Vector3;
 
-pub use crate::shared::StageError;
-use crate::shared::{NavigateStart as Start, quat};
-use crate::state;
+pub use ins_stagekit::StageError;
+use ins_stagekit::{NavigateStart as Start, quat, state};
 
 /// Options of the stage logic.
 #[derive(Debug, Clone, Copy)]

@@ -176,7 +176,7 @@ fn baro_aided_stationary_60_s_through_the_binary() {
             if sol.flags & NAV_HEIGHT_AIDED != 0 {
                 aided += 1;
             }
-            let st = ins_navigation::state::decode(&sol).expect("state in the solution");
+            let st = ins_stagekit::state::decode(&sol).expect("state in the solution");
             feedback.push_back(NavigationUpdate::from_state(cfg, st));
             last = Some(sol);
         }

@@ -1,11 +1,23 @@
-//! Pieces the attitude and navigation stages (`ins-attitude`, `ins-navigation`) share: the
-//! start set by the Navigate command, the stage-logic and process errors, resuming from the
-//! own topic's history and the exit status of `main`.
+//! `ins-stagekit`: what the stage processes share above the runtime (`ins-runtime`).
+//!
+//! The attitude and navigation stages (`ins-attitude`, `ins-navigation`) share:
+//!
+//! - [`NavigateStart`]: the start set by the Navigate command (and [`quat`] for its wire
+//!   quaternion);
+//! - [`state`]: the navigation-state codec of [`NavSolution::state`](ins_messages::NavSolution)
+//!   that navigation writes and the attitude stage reads for its frame-rate feedback;
+//! - [`StageError`] and [`ProcessError`]: the stage-logic and process errors;
+//! - [`offer_own_history`]: resuming from the own topic's history after a restart;
+//! - [`exit_code`]: the exit status of `main`;
+//! - [`MechanizationArg`]: the `--mechanization` option, which both must agree on.
+
+pub mod state;
 
 use std::process::ExitCode;
 
+use clap::ValueEnum;
 use ins_messages::{CMD_HAS_INITIAL_STATE, Mode, ModeCommand, Topic};
-use ins_navmath::{InitError, InitialState};
+use ins_navmath::{InitError, InitialState, Mechanization};
 use ins_runtime::{RunEnd, Stage};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
@@ -109,6 +121,24 @@ pub fn exit_code(name: &str, result: Result<RunEnd, ProcessError>) -> ExitCode {
         Err(e) => {
             eprintln!("{name}: {e}");
             ExitCode::from(1)
+        }
+    }
+}
+
+/// Mechanization frame on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum MechanizationArg {
+    /// Wander azimuth ("all-world"), valid at the poles.
+    Wander,
+    /// Local-level ENU (not usable at the poles).
+    LocalLevel,
+}
+
+impl From<MechanizationArg> for Mechanization {
+    fn from(m: MechanizationArg) -> Self {
+        match m {
+            MechanizationArg::Wander => Mechanization::WanderAzimuth,
+            MechanizationArg::LocalLevel => Mechanization::LocalLevel,
         }
     }
 }
