@@ -331,9 +331,12 @@ const SIGTERM: i32 = 15;
 /// Replay rate of the PSINS lasergyro recording (184 718 samples) to one subscriber.
 /// `cargo test --release -p ins-driver --test process -- --ignored --nocapture`
 #[test]
-#[ignore = "benchmark: needs /work/shared/data and prints the rate"]
+#[ignore = "benchmark: needs ../shared/data beside the repository and prints the rate"]
 fn replay_rate_of_the_lasergyro_recording() {
-    let data = Path::new("/work/shared/data/psins-lasergyro/lasergyro.imu");
+    let data = Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../../shared/data/psins-lasergyro/lasergyro.imu"
+    ));
     assert!(data.exists(), "{} missing", data.display());
     let domain = unique_domain("drv_bench");
     let _guard = DomainGuard(domain.clone());
