@@ -29,6 +29,16 @@ pub const fn fnv1a(s: &str) -> u64 {
     hash
 }
 
+/// FNV-1a hash of bytes (checksums of state files).
+pub fn fnv1a_bytes(bytes: &[u8]) -> u64 {
+    let mut hash = FNV_OFFSET;
+    for &b in bytes {
+        hash ^= b as u64;
+        hash = hash.wrapping_mul(FNV_PRIME);
+    }
+    hash
+}
+
 /// Combines a running fingerprint with the next component (order-sensitive).
 pub const fn mix(acc: u64, next: u64) -> u64 {
     let mut hash = acc;

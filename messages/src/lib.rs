@@ -15,7 +15,7 @@
 pub mod layout;
 pub mod topics;
 
-pub use topics::{Delivery, Topic, TopicSpec};
+pub use topics::{Delivery, Order, Topic, TopicSpec};
 
 // The derive emits `unsafe impl ZeroCopySend`, naming the trait unqualified.
 use iceoryx2::prelude::ZeroCopySend;
@@ -88,6 +88,11 @@ pub const HEADER_END_OF_STREAM: u32 = 1;
 /// Header flag (with [`HEADER_END_OF_STREAM`]): the stream ended because its producer hit an
 /// error (bad input); what was published before stays valid.
 pub const HEADER_STREAM_ERROR: u32 = 2;
+/// Header flag: a checkpoint cut. The driver sets it on the samples where a new interval of
+/// the checkpoint cadence (sample time) begins; every stage passes it on with the samples it
+/// derives and publishes its checkpoint after processing such a sample, so the checkpoints of
+/// all stages fall on the same samples (README "Recovery").
+pub const HEADER_CUT: u32 = 4;
 
 wire_type! {
     /// The header every sample carries.
@@ -419,7 +424,7 @@ pub const INSTANCE_NAME_LEN: usize = 32;
 
 wire_type! {
     /// Periodic liveness and statistics report of one stage.
-    pub struct Heartbeat as "ins::Heartbeat/v1" {
+    pub struct Heartbeat as "ins::Heartbeat/v2" {
         /// Header; `imu_seq`/`sensor_time_ns` of the last input processed.
         pub header: Header,
         /// Instance name of the stage (UTF-8, zero-padded), as named in the launch file.
@@ -442,29 +447,115 @@ wire_type! {
         pub proc_mean_ns: u64,
         /// Maximum processing time per wake-up over the last heartbeat period [ns].
         pub proc_max_ns: u64,
+        /// IMU samples its upstream published on an input that never arrived here (sequence
+        /// gaps of one publisher on an input ordered by `imu_seq`).
+        pub lost_hop: u64,
+        /// IMU samples it received but did not reflect in its output (unusable, overflow).
+        pub lost_excluded: u64,
+        /// How long its main thread has made no progress without waiting on a full lossless
+        /// subscriber [ms]: a hung stage (the heartbeat comes from a thread of its own).
+        pub unresponsive_ms: u64,
+        /// How long its main thread has waited on a full lossless subscriber [ms] (0: not
+        /// waiting): back-pressure, which is not a fault of this stage.
+        pub blocked_ms: u64,
+        /// The service it waits on (index into `topics::ALL_TOPICS` plus one; 0: none).
+        pub blocked_topic: u32,
+        /// Padding, zero.
+        pub reserved: u32,
+        /// Low 64 bits of the port id of the subscriber it waits on, to be found among the
+        /// `input_ports` of the other stages' heartbeats.
+        pub blocked_receiver: u64,
+        /// Low 64 bits of the port ids of this stage's own subscribers (0: unused).
+        pub input_ports: [u64; 8],
+        /// CLOCK_MONOTONIC time [ns] before which every input of the stage has been polled
+        /// (connected to every publisher that existed then): a restarted producer waits for
+        /// it to pass its own start (README "Recovery").
+        pub polled_mono_ns: u64,
+        /// The sample after the last checkpoint it published (0: none yet).
+        pub checkpoint_next: u64,
+        /// The sample it resumed at from a checkpoint (0: fresh start).
+        pub restored_next: u64,
     }
 }
 
 impl Heartbeat {
     /// Sets the instance name, truncated to [`INSTANCE_NAME_LEN`] bytes on a char boundary.
     pub fn set_instance(&mut self, name: &str) {
-        self.instance = [0; INSTANCE_NAME_LEN];
-        let mut end = name.len().min(INSTANCE_NAME_LEN);
-        while !name.is_char_boundary(end) {
-            end -= 1;
-        }
-        self.instance[..end].copy_from_slice(&name.as_bytes()[..end]);
+        self.instance = instance_bytes(name);
     }
 
     /// The instance name.
     pub fn instance_name(&self) -> &str {
-        let end = self
-            .instance
-            .iter()
-            .position(|&b| b == 0)
-            .unwrap_or(INSTANCE_NAME_LEN);
-        std::str::from_utf8(&self.instance[..end]).unwrap_or("<invalid utf-8>")
+        instance_str(&self.instance)
     }
+}
+
+/// Capacity of [`Checkpoint::data`] in bytes.
+pub const CHECKPOINT_BYTES: usize = 16 * 32 * 32;
+
+wire_type! {
+    /// A stage's whole state after one IMU sample, serialized (bincode), so that a restarted
+    /// stage resumes exactly there. The supervisor keeps the latest one of every stage and
+    /// hands it to the successor (README "Recovery").
+    pub struct Checkpoint as "ins::Checkpoint/v1" {
+        /// Header; `imu_seq` is the first sample *not* covered (the one to resume at),
+        /// `sensor_time_ns` the time of the last one covered.
+        pub header: Header,
+        /// Instance name of the stage (UTF-8, zero-padded).
+        pub instance: [u8; INSTANCE_NAME_LEN],
+        /// Valid bytes in `data`.
+        pub len: u32,
+        /// Version of the stage's state format.
+        pub format: u32,
+        /// The serialized state, `len` bytes.
+        pub data: [[[u8; 32]; 32]; 16],
+    }
+}
+
+impl Checkpoint {
+    /// The serialized state.
+    pub fn bytes(&self) -> &[u8] {
+        let all = self.data.as_flattened().as_flattened();
+        &all[..(self.len as usize).min(CHECKPOINT_BYTES)]
+    }
+
+    /// Stores `bytes` as the state; `false` (and nothing stored) if they do not fit.
+    pub fn set_bytes(&mut self, bytes: &[u8]) -> bool {
+        if bytes.len() > CHECKPOINT_BYTES {
+            return false;
+        }
+        self.data.as_flattened_mut().as_flattened_mut()[..bytes.len()].copy_from_slice(bytes);
+        self.len = bytes.len() as u32;
+        true
+    }
+
+    /// Sets the instance name (see [`Heartbeat::set_instance`]).
+    pub fn set_instance(&mut self, name: &str) {
+        self.instance = instance_bytes(name);
+    }
+
+    /// The instance name.
+    pub fn instance_name(&self) -> &str {
+        instance_str(&self.instance)
+    }
+}
+
+fn instance_bytes(name: &str) -> [u8; INSTANCE_NAME_LEN] {
+    let mut out = [0; INSTANCE_NAME_LEN];
+    let mut end = name.len().min(INSTANCE_NAME_LEN);
+    while !name.is_char_boundary(end) {
+        end -= 1;
+    }
+    out[..end].copy_from_slice(&name.as_bytes()[..end]);
+    out
+}
+
+fn instance_str(bytes: &[u8; INSTANCE_NAME_LEN]) -> &str {
+    let end = bytes
+        .iter()
+        .position(|&b| b == 0)
+        .unwrap_or(INSTANCE_NAME_LEN);
+    std::str::from_utf8(&bytes[..end]).unwrap_or("<invalid utf-8>")
 }
 
 /// Health level: everything nominal.
@@ -570,7 +661,8 @@ stamped!(
     HeightAiding,
     Heartbeat,
     HealthStatus,
-    TruthSample
+    TruthSample,
+    Checkpoint
 );
 
 #[cfg(test)]
@@ -592,6 +684,7 @@ mod tests {
             TruthSample::FINGERPRINT,
             Heartbeat::FINGERPRINT,
             HealthStatus::FINGERPRINT,
+            Checkpoint::FINGERPRINT,
         ];
         for (i, a) in all.iter().enumerate() {
             for b in &all[i + 1..] {
@@ -633,6 +726,21 @@ mod tests {
         assert_eq!(size_of::<RawImu>() % 8, 0);
         assert!(size_of::<NavSolution>() < 4096);
         assert!(size_of::<HealthStatus>() < 4096);
+        assert_eq!(size_of::<Checkpoint>() % 8, 0);
+    }
+
+    #[test]
+    fn checkpoint_bytes_round_trip_and_refuse_what_does_not_fit() {
+        let mut c = Checkpoint::default();
+        assert!(c.set_bytes(&[1, 2, 3]));
+        assert_eq!(c.bytes(), &[1, 2, 3]);
+        let big = vec![7u8; CHECKPOINT_BYTES];
+        assert!(c.set_bytes(&big));
+        assert_eq!(c.bytes(), &big[..]);
+        assert!(!c.set_bytes(&vec![0u8; CHECKPOINT_BYTES + 1]));
+        assert_eq!(c.bytes().len(), CHECKPOINT_BYTES);
+        c.set_instance("navigation");
+        assert_eq!(c.instance_name(), "navigation");
     }
 
     #[test]

@@ -15,8 +15,8 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::Stamped;
 use crate::layout::Layout;
 use crate::{
-    AlignmentState, AttitudeSample, CorrectedImu, HealthStatus, Heartbeat, HeightAiding,
-    ModeCommand, NavSolution, RawImu, TruthSample,
+    AlignmentState, AttitudeSample, Checkpoint, CorrectedImu, HealthStatus, Heartbeat,
+    HeightAiding, ModeCommand, NavSolution, RawImu, TruthSample,
 };
 
 /// How a publisher treats a subscriber whose buffer is full.
@@ -29,6 +29,22 @@ pub enum Delivery {
     DropAndCount,
 }
 
+/// How the samples of a service follow each other, for duplicate and loss detection.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Order {
+    /// No order: every sample counts (commands, heartbeats, status).
+    None,
+    /// `header.imu_seq` increases strictly: a sample at or below the last one taken is a
+    /// duplicate (a restarted producer repeating itself) and is dropped by the subscriber.
+    ImuSeq,
+    /// `header.stream_seq` increases strictly (several samples may share an `imu_seq`).
+    StreamSeq,
+}
+
+/// Samples a data service keeps for late subscribers: what a restarted consumer needs from
+/// its upstream to resume at its checkpoint (README "Recovery").
+pub const RESEND_HISTORY: usize = 4096;
+
 /// Static description of one service.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct TopicSpec {
@@ -38,6 +54,11 @@ pub struct TopicSpec {
     pub history: usize,
     /// Buffer of each subscriber, in samples.
     pub subscriber_buffer: usize,
+    /// Largest subscriber buffer, in samples: that of a restarted subscriber, which takes the
+    /// whole history at once (at least `history`).
+    pub max_subscriber_buffer: usize,
+    /// How the samples follow each other.
+    pub order: Order,
     /// Publishers allowed at once (a restarted stage may overlap its dead predecessor).
     pub max_publishers: usize,
     /// Subscribers allowed at once.
@@ -68,14 +89,32 @@ pub trait Topic {
     const SPEC: TopicSpec;
 }
 
-const fn data_spec(topic: &'static str, history: usize) -> TopicSpec {
+/// A stream of data samples in `imu_seq` order with the resend history.
+const fn data_spec(topic: &'static str) -> TopicSpec {
+    TopicSpec {
+        topic,
+        history: RESEND_HISTORY,
+        subscriber_buffer: 1024,
+        max_subscriber_buffer: RESEND_HISTORY,
+        order: Order::ImuSeq,
+        max_publishers: 2,
+        max_subscribers: 8,
+        max_nodes: 20,
+        default_delivery: Delivery::Lossless,
+    }
+}
+
+/// A service without order or resend history, with history `history`.
+const fn control_spec(topic: &'static str, history: usize, buffer: usize) -> TopicSpec {
     TopicSpec {
         topic,
         history,
-        subscriber_buffer: 1024,
+        subscriber_buffer: buffer,
+        max_subscriber_buffer: buffer,
+        order: Order::None,
         max_publishers: 2,
-        max_subscribers: 12,
-        max_nodes: 24,
+        max_subscribers: 8,
+        max_nodes: 20,
         default_delivery: Delivery::Lossless,
     }
 }
@@ -98,41 +137,58 @@ macro_rules! topics {
 
 topics! {
     /// Raw IMU increments from the driver.
-    RawImuTopic: RawImu = data_spec("imu/raw", 0);
+    RawImuTopic: RawImu = data_spec("imu/raw");
     /// Compensated IMU increments from calibration.
-    CorrectedImuTopic: CorrectedImu = data_spec("imu/corrected", 0);
+    CorrectedImuTopic: CorrectedImu = data_spec("imu/corrected");
     /// Alignment state reports.
-    AlignmentTopic: AlignmentState = data_spec("alignment/state", 1);
+    AlignmentTopic: AlignmentState = data_spec("alignment/state");
     /// Attitude samples.
-    AttitudeTopic: AttitudeSample = data_spec("attitude/state", 1);
-    /// Navigation solutions; the history of one lets a restarted stage resume from its last
-    /// published state.
-    NavigationTopic: NavSolution = data_spec("navigation/solution", 1);
-    /// Height aiding.
-    HeightAidingTopic: HeightAiding = data_spec("aiding/height", 0);
-    /// Truth of simulated samples.
-    TruthTopic: TruthSample = data_spec("truth/state", 0);
-    /// Mode commands; the history of one gives a (re)started stage the mode in force.
-    ModeCommandTopic: ModeCommand = TopicSpec {
-        subscriber_buffer: 16,
-        ..data_spec("supervisor/mode", 1)
+    AttitudeTopic: AttitudeSample = data_spec("attitude/state");
+    /// Navigation solutions (also the attitude stage's frame-rate feedback).
+    NavigationTopic: NavSolution = data_spec("navigation/solution");
+    /// Height aiding; several measurements may fall on one IMU sample.
+    HeightAidingTopic: HeightAiding = TopicSpec {
+        order: Order::StreamSeq,
+        ..data_spec("aiding/height")
     };
+    /// Truth of simulated samples.
+    TruthTopic: TruthSample = data_spec("truth/state");
+    /// Mode commands; the history of one gives a (re)started stage the mode in force.
+    ModeCommandTopic: ModeCommand = control_spec("supervisor/mode", 1, 64);
     /// Heartbeats of all stages.
     HeartbeatTopic: Heartbeat = TopicSpec {
-        topic: "health/heartbeat",
-        history: 16,
-        subscriber_buffer: 256,
         max_publishers: 16,
         max_subscribers: 12,
         max_nodes: 24,
         default_delivery: Delivery::DropAndCount,
+        ..control_spec("health/heartbeat", 16, 256)
     };
     /// Health status from the health stage.
     HealthTopic: HealthStatus = TopicSpec {
-        subscriber_buffer: 64,
         default_delivery: Delivery::DropAndCount,
-        ..data_spec("health/status", 1)
+        ..control_spec("health/status", 1, 64)
     };
+    /// Checkpoints of the stages' state, kept by the supervisor.
+    CheckpointTopic: Checkpoint = TopicSpec {
+        max_publishers: 16,
+        max_subscribers: 4,
+        max_nodes: 24,
+        ..control_spec("supervisor/checkpoint", 0, 32)
+    };
+}
+
+/// The index of a service in [`ALL_TOPICS`] plus one (0 is "none"), as in
+/// [`crate::Heartbeat::blocked_topic`].
+pub fn topic_number(service_name: &str) -> u32 {
+    ALL_TOPICS
+        .iter()
+        .position(|s| s.service_name() == service_name)
+        .map_or(0, |i| i as u32 + 1)
+}
+
+/// The service of a [`topic_number`].
+pub fn topic_of_number(n: u32) -> Option<&'static TopicSpec> {
+    (n as usize).checked_sub(1).and_then(|i| ALL_TOPICS.get(i))
 }
 
 #[cfg(test)]
@@ -149,9 +205,24 @@ mod tests {
     }
 
     #[test]
-    fn history_fits_the_subscriber_buffer() {
+    fn history_fits_the_largest_subscriber_buffer() {
         for s in ALL_TOPICS {
-            assert!(s.history <= s.subscriber_buffer, "{}", s.topic);
+            assert!(s.history <= s.max_subscriber_buffer, "{}", s.topic);
+            assert!(
+                s.subscriber_buffer <= s.max_subscriber_buffer,
+                "{}",
+                s.topic
+            );
         }
+    }
+
+    #[test]
+    fn topic_numbers_round_trip() {
+        for s in ALL_TOPICS {
+            let n = topic_number(&s.service_name());
+            assert_eq!(topic_of_number(n), Some(s));
+        }
+        assert_eq!(topic_number("nothing"), 0);
+        assert_eq!(topic_of_number(0), None);
     }
 }

@@ -75,11 +75,14 @@ fn lossless_200k_samples_arrive_exactly_once_in_order() {
 fn late_subscriber_receives_the_configured_history() {
     use ins_messages::Topic;
     use ins_messages::topics::NavigationTopic;
-    let history = NavigationTopic::SPEC.history as u64;
+    // A late subscriber with the usual buffer gets as much of the history as its buffer holds
+    // (a restarted stage's subscriber takes the whole history, see the recovery tests).
+    let spec = NavigationTopic::SPEC;
+    let history = spec.history.min(spec.subscriber_buffer) as u64;
     assert!(history >= 1);
     let domain = unique_domain("history");
     let _guard = DomainGuard(domain.clone());
-    let n = 50u64;
+    let n = history + 50;
     // No subscriber exists while the publisher sends its 50 samples.
     let mut publ = Proc::spawn(
         "publisher",

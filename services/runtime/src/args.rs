@@ -1,5 +1,6 @@
 //! Command-line options every stage process takes, so each `main` is a few lines.
 
+use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::Args;
@@ -21,13 +22,22 @@ pub struct StageArgs {
     /// Log format on stderr.
     #[arg(long, value_enum, default_value_t = LogFormat::Human)]
     pub log_format: LogFormat,
-    /// Heartbeat period in milliseconds.
-    #[arg(long, default_value_t = 200)]
+    /// Heartbeat period in milliseconds (sent by a thread of its own, also while the stage
+    /// waits on a full subscriber).
+    #[arg(long, default_value_t = crate::stage::DEFAULT_HEARTBEAT_MS)]
     pub heartbeat_ms: u64,
     /// Longest wait, in milliseconds, of a lossless publisher for a full subscriber before it
     /// drops the delivery to that subscriber (and counts it).
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = crate::stage::DEFAULT_GIVE_UP_MS)]
     pub lossless_give_up_ms: u64,
+    /// Resume from this state file (a predecessor's checkpoint, written by the supervisor
+    /// when it restarts the stage).
+    #[arg(long, value_name = "PATH")]
+    pub restore: Option<PathBuf>,
+    /// With --restore: the instances consuming this stage's outputs; the stage publishes only
+    /// once each of them is connected to it (comma-separated).
+    #[arg(long, value_name = "A,B,...", value_delimiter = ',')]
+    pub consumers: Vec<String>,
 }
 
 impl StageArgs {
@@ -41,6 +51,8 @@ impl StageArgs {
         let mut options = StageOptions::new(stage, &instance, self.domain.clone());
         options.heartbeat_period = Duration::from_millis(self.heartbeat_ms.max(1));
         options.lossless_give_up = Duration::from_millis(self.lossless_give_up_ms);
+        options.restore = self.restore.clone();
+        options.consumers = self.consumers.clone();
         options
     }
 }

@@ -93,3 +93,59 @@ pub enum RunError {
     #[error(transparent)]
     Handler(#[from] Box<dyn std::error::Error + Send + Sync>),
 }
+
+/// Publishing or restoring a checkpoint failed.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// The serialized state does not fit into the checkpoint payload.
+    #[error(
+        "the checkpoint is {bytes} bytes, more than the {max} bytes of its payload (a buffer or \
+         the feedback lag is too large for a checkpoint)"
+    )]
+    TooLarge {
+        /// Its size.
+        bytes: usize,
+        /// The payload's capacity.
+        max: usize,
+    },
+    /// The state could not be serialized.
+    #[error("cannot serialize the checkpoint: {0}")]
+    Encode(String),
+    /// The state could not be read back.
+    #[error("{origin}: the checkpoint cannot be read: {reason}")]
+    Decode {
+        /// Where it came from.
+        origin: String,
+        /// Why.
+        reason: String,
+    },
+    /// The checkpoint is another stage's.
+    #[error("{origin}: the checkpoint is of the {found} stage, not of {expected}")]
+    WrongStage {
+        /// Where it came from.
+        origin: String,
+        /// Its stage.
+        found: String,
+        /// The stage reading it.
+        expected: &'static str,
+    },
+    /// The checkpoint's state format is another version's.
+    #[error(
+        "{origin}: the checkpoint has state format {found}, this build reads format {expected} \
+         (written by another version)"
+    )]
+    WrongFormat {
+        /// Where it came from.
+        origin: String,
+        /// Its format.
+        found: u32,
+        /// This build's.
+        expected: u32,
+    },
+    /// The state file cannot be used.
+    #[error(transparent)]
+    File(#[from] crate::state_file::StateFileError),
+    /// The checkpoint could not be published.
+    #[error("cannot publish the checkpoint: {0}")]
+    Publish(String),
+}

@@ -4,6 +4,8 @@
 //! - [`Stage`]: the node, typed [`Output`]/[`Input`] ports over the services of
 //!   `ins-messages`, an event-driven wait loop ([`Stage::run`]) with no busy loop and no fixed
 //!   sleeps, heartbeats, and clean shutdown on SIGINT/SIGTERM.
+//! - [`checkpoint`], [`state_file`]: a stage's state after a sample, for its successor, and the
+//!   crash-safe files the supervisor keeps it in (README "Recovery").
 //! - [`cleanup`]: dead-node clean-up in one place (the supervisor).
 //! - [`config`]: TOML loading with errors naming file, line and key; the shared
 //!   [`config::RuntimeConfig`].
@@ -45,18 +47,22 @@
 //! ```
 
 pub mod args;
+pub mod checkpoint;
 pub mod cleanup;
 pub mod clock;
 pub mod config;
 pub mod domain;
 pub mod error;
+mod liveness;
 pub mod logging;
 pub mod ports;
 pub mod stage;
+pub mod state_file;
 
 pub use args::StageArgs;
+pub use checkpoint::Restored;
 pub use clock::mono_ns;
 pub use domain::Domain;
-pub use error::{PublishError, ReceiveError, RunError, SetupError};
-pub use ports::{Input, Output, Wakeable};
+pub use error::{CheckpointError, PublishError, ReceiveError, RunError, SetupError};
+pub use ports::{Input, InputPosition, Output, Published, Wakeable};
 pub use stage::{Flow, RunEnd, Stage, StageOptions, Wake};

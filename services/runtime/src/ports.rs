@@ -3,9 +3,14 @@
 //! Every data service has a companion event service: a publisher notifies it after sending,
 //! and a subscriber's listener is what the stage's wait loop sleeps on. Samples are copied out
 //! of shared memory on receive (they are small, plain data), so a stage never holds a loan.
+//!
+//! On a service ordered by `imu_seq` (or `stream_seq`, see [`ins_messages::Order`]) an input
+//! takes every sample once: a sample at or below the last one taken is a duplicate (a
+//! restarted producer repeating what its predecessor already sent) and is dropped, and a jump
+//! of one publisher's `stream_seq` between two samples taken is counted as lost on the way.
 
 use std::cell::{Cell, RefCell};
-use std::collections::{HashSet, VecDeque};
+use std::collections::{HashMap, VecDeque};
 use std::rc::Rc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -22,34 +27,17 @@ use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError as 
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError as OoCErr;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use ins_messages::layout::Layout;
-use ins_messages::{Delivery, Header, StageId, Stamped, Topic};
+use ins_messages::topics::topic_number;
+use ins_messages::{Delivery, Header, Order, StageId, Stamped, Topic};
 
 use crate::clock::mono_ns;
 use crate::error::{PublishError, ReceiveError, SetupError};
+use crate::liveness::{InputMark, Shared};
 
 pub(crate) type Svc = ipc::Service;
 
 /// Service attribute holding the payload's layout fingerprint.
 pub const LAYOUT_ATTRIBUTE: &str = "ins.layout";
-
-/// Counters shared by all ports of one stage, reported in its heartbeat.
-#[derive(Debug, Default)]
-pub(crate) struct Counters {
-    pub received: Cell<u64>,
-    pub published: Cell<u64>,
-    /// Sequence gaps seen on inputs.
-    pub gaps: Cell<u64>,
-    pub errors: Cell<u64>,
-    /// Deliveries given up by publishers (written from iceoryx2's backpressure callback).
-    pub undelivered: Arc<AtomicU64>,
-    pub last_input: Cell<Header>,
-}
-
-impl Counters {
-    pub fn dropped(&self) -> u64 {
-        self.gaps.get() + self.undelivered.load(Ordering::Relaxed)
-    }
-}
 
 /// The data service of a topic and its wake-up event service.
 pub(crate) type TopicServices<T> = (
@@ -85,7 +73,7 @@ pub(crate) fn open_topic<T: Topic>(
         .publish_subscribe::<T::Payload>()
         .enable_safe_overflow(false)
         .history_size(spec.history)
-        .subscriber_max_buffer_size(spec.subscriber_buffer)
+        .subscriber_max_buffer_size(spec.max_subscriber_buffer)
         .subscriber_max_borrowed_samples(2)
         .max_publishers(spec.max_publishers)
         .max_subscribers(spec.max_subscribers)
@@ -141,6 +129,17 @@ fn explain_open_error(e: OoCErr, fingerprint: &str) -> String {
     }
 }
 
+/// Time after which a subscriber given up on is waited for again: the handler is called only
+/// while its queue is full, so this long without a call means it took samples meanwhile.
+const RECOVERED_AFTER: Duration = Duration::from_millis(100);
+
+/// Per receiver: when the handler last saw its queue full, and whether it was given up on.
+#[derive(Debug, Clone, Copy)]
+struct Receiver {
+    last_full: Instant,
+    given_up: bool,
+}
+
 /// The sending end of a topic.
 pub struct Output<T: Topic> {
     publisher: Publisher<Svc, T::Payload, ()>,
@@ -148,8 +147,8 @@ pub struct Output<T: Topic> {
     service: PubSubFactory<Svc, T::Payload, ()>,
     name: String,
     stage: StageId,
-    seq: Cell<u64>,
-    counters: Rc<Counters>,
+    seq: Rc<Cell<u64>>,
+    shared: Arc<Shared>,
 }
 
 impl<T: Topic> Output<T> {
@@ -159,7 +158,7 @@ impl<T: Topic> Output<T> {
         stage: StageId,
         delivery: Delivery,
         give_up: Duration,
-        counters: Rc<Counters>,
+        shared: Arc<Shared>,
     ) -> Result<Self, SetupError> {
         let (service, event) = open_topic::<T>(node, domain)?;
         let name = T::SPEC.service_name();
@@ -168,29 +167,57 @@ impl<T: Topic> Output<T> {
             service: name.clone(),
             reason,
         };
-        let undelivered = counters.undelivered.clone();
         let builder = service.publisher_builder().max_loaned_samples(4);
+        let handler_shared = shared.clone();
+        let topic = topic_number(&name);
         let builder = match delivery {
             Delivery::Lossless => {
                 // Wait for a full subscriber, but not forever: a dead subscriber's queue never
                 // drains (pitfall 3). Past the bound the delivery to that subscriber is dropped
-                // and counted, and later full queues of the same subscriber are not waited on.
-                let stuck = Mutex::new(HashSet::<u128>::new());
+                // and counted, and it is not waited for again while its queue stays full; once
+                // it takes samples again it is waited for as before. While waiting, the
+                // heartbeat says so, and on whom.
+                let receivers = Mutex::new(HashMap::<u128, Receiver>::new());
                 builder
                     .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
                     .set_backpressure_handler(move |info: &BackpressureInfo| {
-                        let mut stuck = stuck.lock().unwrap_or_else(|p| p.into_inner());
-                        if stuck.contains(&info.receiver_port_id) || info.elapsed_time >= give_up {
-                            if stuck.insert(info.receiver_port_id) {
+                        let now = Instant::now();
+                        let mut receivers = receivers.lock().unwrap_or_else(|p| p.into_inner());
+                        let r = receivers.entry(info.receiver_port_id).or_insert(Receiver {
+                            last_full: now,
+                            given_up: false,
+                        });
+                        if r.given_up && now.duration_since(r.last_full) > RECOVERED_AFTER {
+                            r.given_up = false;
+                        }
+                        r.last_full = now;
+                        if r.given_up || info.elapsed_time >= give_up {
+                            if !r.given_up {
+                                r.given_up = true;
                                 tracing::warn!(
                                     receiver = info.receiver_port_id,
                                     "subscriber did not take a sample within {give_up:?}; \
                                      dropping deliveries to it while its queue is full"
                                 );
                             }
-                            undelivered.fetch_add(1, Ordering::Relaxed);
+                            handler_shared.undelivered.fetch_add(1, Ordering::Relaxed);
+                            handler_shared.blocked_since_ns.store(0, Ordering::Relaxed);
                             BackpressureAction::DiscardData
                         } else {
+                            if info.retries == 0
+                                || handler_shared.blocked_since_ns.load(Ordering::Relaxed) == 0
+                            {
+                                handler_shared.blocked_topic.store(topic, Ordering::Relaxed);
+                                handler_shared
+                                    .blocked_receiver
+                                    .store(info.receiver_port_id as u64, Ordering::Relaxed);
+                                let since = mono_ns().saturating_sub(
+                                    info.elapsed_time.as_nanos().min(u64::MAX as u128) as u64,
+                                );
+                                handler_shared
+                                    .blocked_since_ns
+                                    .store(since.max(1), Ordering::Relaxed);
+                            }
                             BackpressureAction::Retry
                         }
                     })
@@ -198,7 +225,7 @@ impl<T: Topic> Output<T> {
             Delivery::DropAndCount => builder
                 .backpressure_strategy(BackpressureStrategy::DiscardData)
                 .set_backpressure_handler(move |_: &BackpressureInfo| {
-                    undelivered.fetch_add(1, Ordering::Relaxed);
+                    handler_shared.undelivered.fetch_add(1, Ordering::Relaxed);
                     BackpressureAction::DiscardData
                 }),
         };
@@ -215,8 +242,8 @@ impl<T: Topic> Output<T> {
             service,
             name,
             stage,
-            seq: Cell::new(0),
-            counters,
+            seq: Rc::new(Cell::new(0)),
+            shared,
         })
     }
 
@@ -235,23 +262,25 @@ impl<T: Topic> Output<T> {
         header.stream_seq = seq;
         header.publish_mono_ns = mono_ns();
         let sample = self.publisher.loan_uninit().map_err(|e| {
-            self.counters.errors.set(self.counters.errors.get() + 1);
+            Shared::add(&self.shared.errors, 1);
             PublishError::Loan {
                 service: self.name.clone(),
                 reason: format!("{e:?}"),
             }
         })?;
-        sample.write_payload(value).send().map_err(|e| {
-            self.counters.errors.set(self.counters.errors.get() + 1);
+        let sent = sample.write_payload(value).send();
+        // A wait on a full subscriber, if any, is over.
+        self.shared.blocked_since_ns.store(0, Ordering::Relaxed);
+        sent.map_err(|e| {
+            Shared::add(&self.shared.errors, 1);
             PublishError::Send {
                 service: self.name.clone(),
                 reason: format!("{e:?}"),
             }
         })?;
         self.seq.set(seq + 1);
-        self.counters
-            .published
-            .set(self.counters.published.get() + 1);
+        Shared::add(&self.shared.published, 1);
+        self.shared.tick();
         Ok(())
     }
 
@@ -279,13 +308,45 @@ impl<T: Topic> Output<T> {
         self.service.dynamic_config().number_of_subscribers()
     }
 
-    /// Number of samples published so far.
+    /// Publishers currently registered on the service (this one included): more than one
+    /// while a dead predecessor's publisher is not yet cleaned up.
+    pub fn publisher_count(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
+    }
+
+    /// Number of samples published so far (the next `stream_seq`).
     pub fn published(&self) -> u64 {
         self.seq.get()
     }
 
+    /// Continues the numbering of a predecessor: the next sample gets `stream_seq` `next`.
+    pub fn set_next_seq(&self, next: u64) {
+        self.seq.set(next);
+    }
+
     /// The service name.
     pub fn service_name(&self) -> &str {
+        &self.name
+    }
+
+    pub(crate) fn seq_cell(&self) -> Rc<Cell<u64>> {
+        self.seq.clone()
+    }
+}
+
+/// A publisher, as a restarted stage sees it while it waits for its predecessor's to go.
+pub trait Published {
+    /// Publishers registered on the service (this one included).
+    fn publisher_count(&self) -> usize;
+    /// The service name.
+    fn service_name(&self) -> &str;
+}
+
+impl<T: Topic> Published for Output<T> {
+    fn publisher_count(&self) -> usize {
+        Output::publisher_count(self)
+    }
+    fn service_name(&self) -> &str {
         &self.name
     }
 }
@@ -296,6 +357,16 @@ pub trait Wakeable {
     fn listener(&self) -> &Listener<Svc>;
 }
 
+/// Where an ordered input stands: the key (`imu_seq` or `stream_seq`) and `stream_seq` of the
+/// last sample taken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub struct InputPosition {
+    /// Key of the last sample taken (its `imu_seq`, or `stream_seq` for a topic ordered so).
+    pub key: u64,
+    /// Its `stream_seq`.
+    pub stream_seq: u64,
+}
+
 /// The receiving end of a topic.
 pub struct Input<T: Topic> {
     subscriber: Subscriber<Svc, T::Payload, ()>,
@@ -303,24 +374,26 @@ pub struct Input<T: Topic> {
     service: PubSubFactory<Svc, T::Payload, ()>,
     name: String,
     pending: RefCell<VecDeque<T::Payload>>,
-    next_seq: [Cell<Option<u64>>; SEQ_SLOTS],
-    counters: Rc<Counters>,
+    order: Order,
+    position: Rc<Cell<Option<InputPosition>>>,
+    deliver_duplicates: Cell<bool>,
+    shared: Arc<Shared>,
+    mark: Arc<InputMark>,
 }
-
-/// Publishers whose sequence numbers an input follows apart: one per stage id.
-const SEQ_SLOTS: usize = 16;
 
 impl<T: Topic> Input<T> {
     pub(crate) fn new(
         node: &Node<Svc>,
         domain: &str,
-        counters: Rc<Counters>,
+        shared: Arc<Shared>,
+        buffer: usize,
+        register: bool,
     ) -> Result<Self, SetupError> {
         let (service, event) = open_topic::<T>(node, domain)?;
         let name = T::SPEC.service_name();
         let subscriber = service
             .subscriber_builder()
-            .buffer_size(T::SPEC.subscriber_buffer)
+            .buffer_size(buffer.clamp(1, T::SPEC.max_subscriber_buffer))
             .create()
             .map_err(|e| SetupError::Port {
                 port: "subscriber",
@@ -335,18 +408,29 @@ impl<T: Topic> Input<T> {
                 service: name.clone(),
                 reason: format!("{e:?}"),
             })?;
+        let mark = Arc::new(InputMark {
+            port: subscriber.id().value() as u64,
+            polled_ns: AtomicU64::new(0),
+        });
+        if register {
+            shared.register_input(&mark);
+        }
         Ok(Input {
             subscriber,
             listener,
             service,
             name,
             pending: RefCell::new(VecDeque::new()),
-            next_seq: Default::default(),
-            counters,
+            order: T::SPEC.order,
+            position: Rc::new(Cell::new(None)),
+            deliver_duplicates: Cell::new(false),
+            shared,
+            mark,
         })
     }
 
-    /// Takes the next sample, if any, without blocking. Sequence gaps are counted as dropped.
+    /// Takes the next sample, if any, without blocking. On an ordered service duplicates are
+    /// dropped and sequence gaps counted as lost (see the module docs).
     pub fn receive(&self) -> Result<Option<T::Payload>, ReceiveError> {
         if let Some(v) = self.pending.borrow_mut().pop_front() {
             return Ok(Some(v));
@@ -355,39 +439,82 @@ impl<T: Topic> Input<T> {
     }
 
     fn receive_from_shm(&self) -> Result<Option<T::Payload>, ReceiveError> {
-        match self.subscriber.receive() {
-            Ok(Some(sample)) => {
-                let value = *sample.payload();
-                drop(sample);
-                self.track(value.header());
-                Ok(Some(value))
-            }
-            Ok(None) => Ok(None),
-            Err(e) => {
-                self.counters.errors.set(self.counters.errors.get() + 1);
-                Err(ReceiveError::Receive {
-                    service: self.name.clone(),
-                    reason: format!("{e:?}"),
-                })
+        loop {
+            let before = mono_ns();
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => {
+                    let value = *sample.payload();
+                    drop(sample);
+                    if self.take(value.header()) {
+                        return Ok(Some(value));
+                    }
+                }
+                Ok(None) => {
+                    // Every publisher that existed before this call is connected now.
+                    self.mark.polled_ns.store(before, Ordering::Relaxed);
+                    return Ok(None);
+                }
+                Err(e) => {
+                    Shared::add(&self.shared.errors, 1);
+                    return Err(ReceiveError::Receive {
+                        service: self.name.clone(),
+                        reason: format!("{e:?}"),
+                    });
+                }
             }
         }
     }
 
-    fn track(&self, header: &Header) {
-        let c = &self.counters;
-        c.received.set(c.received.get() + 1);
-        c.last_input.set(*header);
-        // Sequence numbers are per publisher; a topic with several (heartbeats) has one
-        // publisher per stage.
-        let slot = (header.stage as usize).min(SEQ_SLOTS - 1);
-        let seq = header.stream_seq;
-        if let Some(expected) = self.next_seq[slot].get()
-            && seq > expected
+    /// Whether to hand the sample out; tracks the order and counts.
+    fn take(&self, header: &Header) -> bool {
+        let key = match self.order {
+            Order::None => {
+                self.shared.note_input(header);
+                return true;
+            }
+            Order::ImuSeq => header.imu_seq,
+            Order::StreamSeq => header.stream_seq,
+        };
+        if let Some(p) = self.position.get()
+            && key <= p.key
         {
-            c.gaps.set(c.gaps.get() + (seq - expected));
+            Shared::add(&self.shared.duplicates, 1);
+            self.shared.tick();
+            return self.deliver_duplicates.get();
         }
-        // A lower number is a new publisher instance (a restarted stage): start again.
-        self.next_seq[slot].set(Some(seq + 1));
+        if let Some(p) = self.position.get()
+            && header.stream_seq > p.stream_seq + 1
+        {
+            // The same numbering (a restored producer continues it), with samples missing in
+            // between: lost on the way here.
+            Shared::add(&self.shared.lost_hop, header.stream_seq - p.stream_seq - 1);
+        }
+        self.position.set(Some(InputPosition {
+            key,
+            stream_seq: header.stream_seq,
+        }));
+        self.shared.note_input(header);
+        true
+    }
+
+    /// Also hands out duplicates (samples at or below the last one taken) instead of dropping
+    /// them; for a consumer that answers a repeated request (the supervisor's alignment input).
+    pub fn deliver_duplicates(&self, yes: bool) {
+        self.deliver_duplicates.set(yes);
+    }
+
+    /// Where the input stands (`None`: nothing taken yet).
+    pub fn position(&self) -> Option<InputPosition> {
+        self.position.get()
+    }
+
+    /// Resumes at a position: samples at or below it are duplicates.
+    pub fn set_position(&self, position: Option<InputPosition>) {
+        self.position.set(position);
+    }
+
+    pub(crate) fn position_cell(&self) -> Rc<Cell<Option<InputPosition>>> {
+        self.position.clone()
     }
 
     /// Takes every sample available now, calling `f` for each; returns how many.
@@ -406,6 +533,7 @@ impl<T: Topic> Input<T> {
     pub fn connect(&self, timeout: Duration) -> Result<(), ReceiveError> {
         let start = Instant::now();
         loop {
+            self.shared.tick();
             if self.service.dynamic_config().number_of_publishers() > 0 {
                 while let Some(v) = self.receive_from_shm()? {
                     self.pending.borrow_mut().push_back(v);
@@ -444,6 +572,7 @@ impl<T: Topic> Input<T> {
             if let Some(v) = self.receive()? {
                 return Ok(Some(v));
             }
+            self.shared.tick();
             let elapsed = start.elapsed();
             if elapsed >= timeout {
                 return Ok(None);

@@ -1,17 +1,26 @@
-//! A stage process: its node, ports, heartbeat, and event-driven wait loop.
+//! A stage process: its node, ports, heartbeat thread, checkpoints and event-driven wait loop.
 
-use std::cell::Cell;
-use std::rc::Rc;
+use std::cell::{Cell, RefCell};
+use std::path::PathBuf;
+use std::rc::{Rc, Weak};
+use std::sync::Arc;
+use std::sync::atomic::Ordering::Relaxed;
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
-use ins_messages::topics::HeartbeatTopic;
-use ins_messages::{Delivery, Header, Heartbeat, StageId, StageState, Topic};
+use ins_messages::topics::{CheckpointTopic, HeartbeatTopic};
+use ins_messages::{Delivery, Header, StageId, StageState, Topic};
 
 use crate::clock::mono_ns;
 use crate::domain::Domain;
 use crate::error::{ReceiveError, RunError, SetupError};
-use crate::ports::{Counters, Input, Output, Svc, Wakeable};
+use crate::liveness::{HeartbeatThread, Shared};
+use crate::ports::{Input, InputPosition, Output, Svc, Wakeable};
+/// Default heartbeat period [ms].
+pub const DEFAULT_HEARTBEAT_MS: u64 = 100;
+/// Default lossless give-up [ms]: far longer than a supervisor needs to find a stopped
+/// consumer (its stale limit) and restart it, so a restart never costs samples.
+pub const DEFAULT_GIVE_UP_MS: u64 = 10_000;
 
 /// How a stage is set up.
 #[derive(Debug, Clone)]
@@ -32,19 +41,27 @@ pub struct StageOptions {
     pub wake_deadline: Duration,
     /// Whether this process cleans up dead nodes (only the supervisor or a test harness).
     pub cleans_up: bool,
+    /// The state file of a predecessor to resume from (a restarted stage).
+    pub restore: Option<PathBuf>,
+    /// Instances that consume this stage's outputs: a restarted stage waits until each of them
+    /// has connected to its new publishers before it publishes (README "Recovery").
+    pub consumers: Vec<String>,
 }
 
 impl StageOptions {
-    /// Defaults for a stage: 200 ms heartbeat, 2 s lossless give-up, 50 ms wake deadline.
+    /// Defaults for a stage: the heartbeat every [`DEFAULT_HEARTBEAT_MS`], the lossless
+    /// give-up after [`DEFAULT_GIVE_UP_MS`], a 50 ms wake deadline.
     pub fn new(stage: StageId, instance: &str, domain: Domain) -> Self {
         StageOptions {
             stage,
             instance: instance.to_string(),
             domain,
-            heartbeat_period: Duration::from_millis(200),
-            lossless_give_up: Duration::from_secs(2),
+            heartbeat_period: Duration::from_millis(DEFAULT_HEARTBEAT_MS),
+            lossless_give_up: Duration::from_millis(DEFAULT_GIVE_UP_MS),
             wake_deadline: Duration::from_millis(50),
             cleans_up: false,
+            restore: None,
+            consumers: Vec::new(),
         }
     }
 }
@@ -80,18 +97,17 @@ pub struct Wake {
 pub struct Stage {
     node: Node<Svc>,
     options: StageOptions,
-    counters: Rc<Counters>,
-    heartbeat: Output<HeartbeatTopic>,
+    shared: Arc<Shared>,
+    heartbeat: HeartbeatThread,
+    checkpoints: Option<Output<CheckpointTopic>>,
     state: Cell<StageState>,
-    beat: Cell<u64>,
-    last_beat: Cell<Instant>,
-    proc_sum_ns: Cell<u64>,
-    proc_count: Cell<u64>,
-    proc_max_ns: Cell<u64>,
+    outputs: RefCell<Vec<(String, Weak<Cell<u64>>)>>,
+    inputs: RefCell<Vec<(String, Weak<Cell<Option<InputPosition>>>)>>,
 }
 
 impl Stage {
-    /// Creates the node and the heartbeat publisher.
+    /// Creates the node, the heartbeat thread and (for a stage of the pipeline) the checkpoint
+    /// publisher.
     pub fn new(options: StageOptions) -> Result<Stage, SetupError> {
         let config = options.domain.iceoryx_config(options.cleans_up);
         let node_err = |reason: String| SetupError::Node {
@@ -106,28 +122,36 @@ impl Stage {
             .config(&config)
             .create::<Svc>()
             .map_err(|e| node_err(format!("{e:?}")))?;
-        let heartbeat = Output::<HeartbeatTopic>::new(
-            &node,
-            options.domain.as_str(),
+        let shared = Arc::new(Shared::default());
+        shared.state.store(StageState::Starting as u32, Relaxed);
+        let checkpoints = match options.stage {
+            StageId::Supervisor | StageId::Tool | StageId::Unknown => None,
+            _ => Some(Output::new(
+                &node,
+                options.domain.as_str(),
+                options.stage,
+                Delivery::Lossless,
+                options.lossless_give_up,
+                Arc::new(Shared::default()),
+            )?),
+        };
+        let heartbeat = HeartbeatThread::start(
+            shared.clone(),
             options.stage,
-            Delivery::DropAndCount,
-            Duration::ZERO,
-            Rc::new(Counters::default()),
+            &options.instance,
+            &options.domain,
+            options.heartbeat_period,
         )?;
-        let stage = Stage {
+        Ok(Stage {
             node,
             options,
-            counters: Rc::new(Counters::default()),
+            shared,
             heartbeat,
+            checkpoints,
             state: Cell::new(StageState::Starting),
-            beat: Cell::new(0),
-            last_beat: Cell::new(Instant::now()),
-            proc_sum_ns: Cell::new(0),
-            proc_count: Cell::new(0),
-            proc_max_ns: Cell::new(0),
-        };
-        stage.publish_heartbeat();
-        Ok(stage)
+            outputs: RefCell::new(Vec::new()),
+            inputs: RefCell::new(Vec::new()),
+        })
     }
 
     /// The options the stage was created with.
@@ -140,6 +164,11 @@ impl Stage {
         &self.node
     }
 
+    /// Whether this stage was started to resume from a predecessor's state.
+    pub fn is_successor(&self) -> bool {
+        self.options.restore.is_some()
+    }
+
     /// A publisher with the topic's default delivery.
     pub fn publisher<T: Topic>(&self) -> Result<Output<T>, SetupError> {
         self.publisher_with::<T>(T::SPEC.default_delivery)
@@ -147,30 +176,49 @@ impl Stage {
 
     /// A publisher with the given delivery.
     pub fn publisher_with<T: Topic>(&self, delivery: Delivery) -> Result<Output<T>, SetupError> {
-        Output::new(
+        let out = Output::new(
             &self.node,
             self.options.domain.as_str(),
             self.options.stage,
             delivery,
             self.options.lossless_give_up,
-            self.counters.clone(),
-        )
+            self.shared.clone(),
+        )?;
+        self.outputs.borrow_mut().push((
+            out.service_name().to_string(),
+            Rc::downgrade(&out.seq_cell()),
+        ));
+        Ok(out)
     }
 
-    /// A subscriber.
+    /// A subscriber. A restarted stage's subscribers take the whole resend history of their
+    /// service at once (README "Recovery").
     pub fn subscriber<T: Topic>(&self) -> Result<Input<T>, SetupError> {
-        Input::new(
+        let buffer = if self.is_successor() {
+            T::SPEC.max_subscriber_buffer
+        } else {
+            T::SPEC.subscriber_buffer
+        };
+        let input = Input::new(
             &self.node,
             self.options.domain.as_str(),
-            self.counters.clone(),
-        )
+            self.shared.clone(),
+            buffer,
+            true,
+        )?;
+        self.inputs.borrow_mut().push((
+            input.service_name().to_string(),
+            Rc::downgrade(&input.position_cell()),
+        ));
+        Ok(input)
     }
 
     /// Sets the lifecycle state and announces it at once in a heartbeat.
     pub fn set_state(&self, state: StageState) {
         if self.state.get() != state {
             self.state.set(state);
-            self.publish_heartbeat();
+            self.shared.state.store(state as u32, Relaxed);
+            self.heartbeat.beat_now();
         }
     }
 
@@ -181,17 +229,33 @@ impl Stage {
 
     /// Counts an error of the stage's own processing (reported in the heartbeat).
     pub fn count_error(&self) {
-        self.counters.errors.set(self.counters.errors.get() + 1);
+        Shared::add(&self.shared.errors, 1);
+    }
+
+    /// Counts `n` IMU samples received but not reflected in the output (unusable samples, a
+    /// buffer overflow): lost at this stage.
+    pub fn count_excluded(&self, n: u64) {
+        Shared::add(&self.shared.lost_excluded, n);
     }
 
     /// Header of the last sample received on any input.
     pub fn last_input(&self) -> Header {
-        self.counters.last_input.get()
+        Header {
+            imu_seq: self.shared.last_imu_seq.load(Relaxed),
+            sensor_time_ns: self.shared.last_sensor_time_ns.load(Relaxed) as i64,
+            origin_mono_ns: self.shared.last_origin_ns.load(Relaxed),
+            ..Header::default()
+        }
     }
 
-    /// Samples dropped so far (sequence gaps on inputs and deliveries given up).
+    /// Deliveries this stage's publishers gave up.
     pub fn dropped(&self) -> u64 {
-        self.counters.dropped()
+        self.shared.dropped()
+    }
+
+    /// IMU samples lost at this stage: not delivered to it, or excluded by it.
+    pub fn lost(&self) -> u64 {
+        self.shared.lost_hop.load(Relaxed) + self.shared.lost_excluded.load(Relaxed)
     }
 
     /// Whether SIGINT or SIGTERM has been received.
@@ -199,47 +263,155 @@ impl Stage {
         self.node.wait(Duration::ZERO).is_err()
     }
 
-    /// Publishes a heartbeat now with the current counters and processing statistics.
-    pub fn publish_heartbeat(&self) {
-        let mut hb = Heartbeat::default();
-        let last = self.counters.last_input.get();
-        hb.header = Header {
-            imu_seq: last.imu_seq,
-            sensor_time_ns: last.sensor_time_ns,
-            origin_mono_ns: last.origin_mono_ns,
-            ..Header::default()
-        };
-        hb.set_instance(&self.options.instance);
-        hb.pid = std::process::id();
-        hb.state = self.state.get() as u32;
-        hb.beat = self.beat.get();
-        hb.received = self.counters.received.get();
-        hb.published = self.counters.published.get();
-        hb.dropped = self.counters.dropped();
-        hb.errors = self.counters.errors.get();
-        let n = self.proc_count.replace(0);
-        let sum = self.proc_sum_ns.replace(0);
-        hb.proc_mean_ns = sum.checked_div(n).unwrap_or(0);
-        hb.proc_max_ns = self.proc_max_ns.replace(0);
-        if let Err(e) = self.heartbeat.publish(hb) {
-            tracing::warn!("heartbeat not published: {e}");
-        }
-        self.beat.set(self.beat.get() + 1);
-        self.last_beat.set(Instant::now());
+    /// Marks progress of the main thread, for a loop that neither takes nor publishes samples
+    /// for a while (pacing, a fast-forward).
+    pub fn tick(&self) {
+        self.shared.tick();
     }
 
-    /// Publishes a heartbeat if one is due. For producer loops that do not use [`Stage::run`].
+    /// Asks the heartbeat thread for a heartbeat now.
+    pub fn publish_heartbeat(&self) {
+        self.shared.tick();
+        self.heartbeat.beat_now();
+    }
+
+    /// Marks progress; the heartbeat itself comes from the heartbeat thread on its period.
     pub fn heartbeat_if_due(&self) {
-        if self.last_beat.get().elapsed() >= self.options.heartbeat_period {
-            self.publish_heartbeat();
-        }
+        self.shared.tick();
     }
 
     /// Records the processing time of one unit of work for the heartbeat statistics.
     pub fn record_processing(&self, ns: u64) {
-        self.proc_sum_ns.set(self.proc_sum_ns.get() + ns);
-        self.proc_count.set(self.proc_count.get() + 1);
-        self.proc_max_ns.set(self.proc_max_ns.get().max(ns));
+        self.shared.record_processing(ns);
+    }
+
+    /// Publishes the checkpoint of the stage's state after the last sample of `main` it
+    /// processed, `last` (its header): the resume point is `last.imu_seq + 1`. The runtime
+    /// adds its own part: the counters, every output's next `stream_seq`, and every input's
+    /// position (the main input's at `last`, the others' at what they took).
+    pub fn checkpoint<T: Topic, S: serde::Serialize>(
+        &self,
+        main: &Input<T>,
+        last: &Header,
+        format: u32,
+        state: &S,
+    ) -> Result<(), crate::CheckpointError> {
+        let key = match T::SPEC.order {
+            ins_messages::Order::StreamSeq => last.stream_seq,
+            _ => last.imu_seq,
+        };
+        let at = InputPosition {
+            key,
+            stream_seq: last.stream_seq,
+        };
+        self.publish_checkpoint(
+            Some((main.service_name(), at)),
+            last.imu_seq + 1,
+            last.sensor_time_ns,
+            format,
+            state,
+        )
+    }
+
+    /// Publishes the checkpoint of a stage without a main input (the driver): `next_seq` is the
+    /// next sample it will produce, `time_ns` the time of the last one.
+    pub fn checkpoint_source<S: serde::Serialize>(
+        &self,
+        next_seq: u64,
+        time_ns: i64,
+        format: u32,
+        state: &S,
+    ) -> Result<(), crate::CheckpointError> {
+        self.publish_checkpoint(None, next_seq, time_ns, format, state)
+    }
+
+    fn publish_checkpoint<S: serde::Serialize>(
+        &self,
+        main: Option<(&str, InputPosition)>,
+        next_seq: u64,
+        time_ns: i64,
+        format: u32,
+        state: &S,
+    ) -> Result<(), crate::CheckpointError> {
+        let Some(out) = &self.checkpoints else {
+            return Ok(());
+        };
+        let runtime = crate::checkpoint::RuntimePart {
+            counts: crate::checkpoint::Counts::read(&self.shared),
+            outputs: self
+                .outputs
+                .borrow()
+                .iter()
+                .filter_map(|(n, w)| w.upgrade().map(|c| (n.clone(), c.get())))
+                .collect(),
+            inputs: self
+                .inputs
+                .borrow()
+                .iter()
+                .filter_map(|(n, w)| {
+                    let pos = match main {
+                        Some((m, at)) if m == n => Some(at),
+                        _ => w.upgrade()?.get(),
+                    };
+                    Some((n.clone(), pos))
+                })
+                .collect(),
+        };
+        let sample = crate::checkpoint::encode(
+            self.options.stage,
+            &self.options.instance,
+            format,
+            next_seq,
+            time_ns,
+            &runtime,
+            state,
+        )?;
+        out.publish(sample)
+            .map_err(|e| crate::CheckpointError::Publish(e.to_string()))?;
+        self.shared.checkpoint_next.store(next_seq, Relaxed);
+        Ok(())
+    }
+
+    /// Resumes from the predecessor's state file given with `--restore` (none: `Ok(None)`, a
+    /// fresh start). Call it once every port exists: the counters, the outputs' numbering and
+    /// the inputs' positions are restored, and the stage's own state of format `format` is
+    /// returned with the sample to resume at.
+    pub fn restore<S: serde::de::DeserializeOwned>(
+        &self,
+        format: u32,
+    ) -> Result<Option<crate::checkpoint::Restored<S>>, crate::CheckpointError> {
+        let Some(path) = &self.options.restore else {
+            return Ok(None);
+        };
+        let cp = crate::state_file::read_checkpoint(path)?;
+        let (runtime, restored) = crate::checkpoint::decode::<S>(
+            &cp,
+            self.options.stage,
+            format,
+            &path.display().to_string(),
+        )?;
+        runtime.counts.write(&self.shared);
+        for (name, w) in self.outputs.borrow().iter() {
+            if let (Some(c), Some((_, next))) =
+                (w.upgrade(), runtime.outputs.iter().find(|(n, _)| n == name))
+            {
+                c.set(*next);
+            }
+        }
+        for (name, w) in self.inputs.borrow().iter() {
+            if let (Some(c), Some((_, pos))) =
+                (w.upgrade(), runtime.inputs.iter().find(|(n, _)| n == name))
+            {
+                c.set(*pos);
+            }
+        }
+        self.shared.restored_next.store(restored.next_seq, Relaxed);
+        tracing::info!(
+            next_seq = restored.next_seq,
+            "resumed from the checkpoint in {}",
+            path.display()
+        );
+        Ok(Some(restored))
     }
 
     /// Runs the event loop: sleeps on the inputs' wake-up listeners (with a deadline, so a lost
@@ -262,20 +434,14 @@ impl Stage {
                     .map_err(|e| RunError::Wait(format!("attaching an input: {e:?}")))?,
             );
         }
-        let tick = waitset
-            .attach_interval(self.options.heartbeat_period)
-            .map_err(|e| RunError::Wait(format!("attaching the heartbeat interval: {e:?}")))?;
         if self.state.get() == StageState::Starting || self.state.get() == StageState::Ready {
             self.set_state(StageState::Running);
         }
         loop {
+            self.shared.tick();
             let mut wake = Wake::default();
-            let mut beat = false;
             let result = waitset
                 .wait_and_process_once(|id| {
-                    if id.has_event_from(&tick) {
-                        beat = true;
-                    }
                     for (guard, input) in guards.iter().zip(inputs) {
                         if id.has_event_from(guard) {
                             wake.data = true;
@@ -300,9 +466,6 @@ impl Stage {
             if wake.data {
                 self.record_processing(mono_ns() - start);
             }
-            if beat || self.last_beat.get().elapsed() >= self.options.heartbeat_period {
-                self.publish_heartbeat();
-            }
             if flow == Flow::Finish {
                 self.set_state(StageState::Finished);
                 return Ok(RunEnd::Finished);
@@ -318,12 +481,73 @@ impl Stage {
         instances: &[&str],
         timeout: Duration,
     ) -> Result<(), ReceiveError> {
-        let heartbeats =
-            self.subscriber::<HeartbeatTopic>()
-                .map_err(|e| ReceiveError::Receive {
-                    service: HeartbeatTopic::SPEC.service_name(),
-                    reason: e.to_string(),
-                })?;
+        self.wait_for_peers(instances, timeout, "not ready", |hb| {
+            matches!(
+                StageState::from_wire(hb.state),
+                Some(StageState::Ready | StageState::Running)
+            )
+        })
+    }
+
+    /// For a restarted stage: waits until its predecessor's publishers are gone from every
+    /// service it publishes on (cleaned up by the supervisor), then until every consumer in
+    /// [`StageOptions::consumers`] has polled its inputs since, so that each of them has taken
+    /// what the predecessor left in its queue and is connected to the new publishers before
+    /// anything is published (README "Recovery"). A fresh stage returns at once.
+    pub fn wait_for_consumers(
+        &self,
+        outputs: &[&dyn crate::ports::Published],
+        timeout: Duration,
+    ) -> Result<(), ReceiveError> {
+        if !self.is_successor() {
+            return Ok(());
+        }
+        let start = Instant::now();
+        let mut all: Vec<&dyn crate::ports::Published> = outputs.to_vec();
+        if let Some(c) = &self.checkpoints {
+            all.push(c);
+        }
+        while let Some(o) = all.iter().find(|o| o.publisher_count() > 1) {
+            if start.elapsed() >= timeout {
+                tracing::warn!(
+                    service = o.service_name(),
+                    "the predecessor's publisher was not cleaned up within {timeout:?}; going on"
+                );
+                break;
+            }
+            if self.termination_requested() {
+                return Err(ReceiveError::Interrupted);
+            }
+            self.shared.tick();
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let since = mono_ns();
+        let consumers: Vec<&str> = self.options.consumers.iter().map(String::as_str).collect();
+        let left = timeout.saturating_sub(start.elapsed());
+        self.wait_for_peers(&consumers, left, "not connected", |hb| {
+            hb.polled_mono_ns > since
+        })
+    }
+
+    /// Waits until the heartbeat of every instance in `instances` satisfies `ok`.
+    fn wait_for_peers(
+        &self,
+        instances: &[&str],
+        timeout: Duration,
+        what: &str,
+        ok: impl Fn(&ins_messages::Heartbeat) -> bool,
+    ) -> Result<(), ReceiveError> {
+        let heartbeats = Input::<HeartbeatTopic>::new(
+            &self.node,
+            self.options.domain.as_str(),
+            Arc::new(Shared::default()),
+            HeartbeatTopic::SPEC.subscriber_buffer,
+            false,
+        )
+        .map_err(|e| ReceiveError::Receive {
+            service: HeartbeatTopic::SPEC.service_name(),
+            reason: e.to_string(),
+        })?;
         let mut missing: Vec<&str> = instances.to_vec();
         let start = Instant::now();
         while !missing.is_empty() {
@@ -332,7 +556,7 @@ impl Stage {
                 return Err(ReceiveError::Receive {
                     service: HeartbeatTopic::SPEC.service_name(),
                     reason: format!(
-                        "not ready within {} ms: {}",
+                        "{what} within {} ms: {}",
                         timeout.as_millis(),
                         missing.join(", ")
                     ),
@@ -341,17 +565,13 @@ impl Stage {
             if self.termination_requested() {
                 return Err(ReceiveError::Interrupted);
             }
-            if let Some(hb) = heartbeats.receive_timeout(left.min(Duration::from_millis(100)))? {
-                let ready = matches!(
-                    StageState::from_wire(hb.state),
-                    Some(StageState::Ready | StageState::Running)
-                );
-                if ready {
-                    let name = hb.instance_name().to_string();
-                    missing.retain(|m| *m != name);
-                }
+            self.shared.tick();
+            if let Some(hb) = heartbeats.receive_timeout(left.min(Duration::from_millis(100)))?
+                && ok(&hb)
+            {
+                let name = hb.instance_name().to_string();
+                missing.retain(|m| *m != name);
             }
-            self.heartbeat_if_due();
         }
         Ok(())
     }

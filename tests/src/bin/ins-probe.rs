@@ -24,9 +24,9 @@ struct Cli {
 
 #[derive(Clone, Copy, ValueEnum)]
 enum TopicArg {
-    /// `ins/v1/imu/raw` (no history).
+    /// `ins/v1/imu/raw`.
     RawImu,
-    /// `ins/v1/navigation/solution` (history 1).
+    /// `ins/v1/navigation/solution`.
     Navigation,
 }
 
