@@ -102,8 +102,11 @@ pub struct Stage {
     checkpoints: Option<Output<CheckpointTopic>>,
     state: Cell<StageState>,
     outputs: RefCell<Vec<(String, Weak<Cell<u64>>)>>,
-    inputs: RefCell<Vec<(String, Weak<Cell<Option<InputPosition>>>)>>,
+    inputs: RefCell<Vec<(String, PositionCell)>>,
 }
+
+/// Where the stage finds an input's position for its checkpoints.
+type PositionCell = Weak<Cell<Option<InputPosition>>>;
 
 impl Stage {
     /// Creates the node, the heartbeat thread and (for a stage of the pipeline) the checkpoint
