@@ -17,7 +17,7 @@ use std::time::Duration;
 
 use clap::Parser;
 use ins_messages::topics::{CorrectedImuTopic, RawImuTopic};
-use ins_messages::{CorrectedImu, IMU_INVALID, RawImu, StageId, StageState};
+use ins_messages::{CorrectedImu, HEADER_CUT, IMU_INVALID, RawImu, StageId, StageState};
 use ins_runtime::{Flow, ReceiveError, RunEnd, Stage, StageArgs};
 
 use crate::model::Calibration;
@@ -60,6 +60,9 @@ pub fn fingerprint(calibration: &Calibration) -> u64 {
     h.max(1)
 }
 
+/// Version of the checkpoint state ([`Compensator::checkpoint`]).
+pub const STATE_FORMAT: u32 = 1;
+
 /// The per-sample work of the stage.
 #[derive(Debug, Clone)]
 pub struct Compensator {
@@ -91,6 +94,17 @@ impl Compensator {
     /// Samples found non-finite so far.
     pub fn invalid_count(&self) -> u64 {
         self.invalid
+    }
+
+    /// The state a checkpoint holds: the compensation is a pure function of the sample, so
+    /// only the count of non-finite samples (the calibration comes from the same file).
+    pub fn checkpoint(&self) -> u64 {
+        self.invalid
+    }
+
+    /// Resumes from [`Compensator::checkpoint`].
+    pub fn restore(&mut self, invalid: u64) {
+        self.invalid = invalid;
     }
 
     /// Compensates one sample. Returns the output and whether the sample was non-finite
@@ -145,6 +159,9 @@ pub enum CalibrationStageError {
     /// The wait loop or the handler.
     #[error(transparent)]
     Run(#[from] ins_runtime::RunError),
+    /// The checkpoint to resume from cannot be used.
+    #[error(transparent)]
+    Restore(#[from] ins_runtime::CheckpointError),
 }
 
 /// Runs the stage; `Ok` at the end of stream or on SIGINT/SIGTERM.
@@ -160,7 +177,11 @@ pub fn run(cli: &CalibrationCli) -> Result<RunEnd, CalibrationStageError> {
     let stage = Stage::new(cli.stage.init(StageId::Calibration))?;
     let output = stage.publisher::<CorrectedImuTopic>()?;
     let input = stage.subscriber::<RawImuTopic>()?;
-    match input.connect(Duration::from_secs_f64(cli.connect_timeout_s.max(0.0))) {
+    if let Some(r) = stage.restore::<u64>(STATE_FORMAT)? {
+        compensator.restore(r.state);
+    }
+    let connect_timeout = Duration::from_secs_f64(cli.connect_timeout_s.max(0.0));
+    match input.connect(connect_timeout) {
         Ok(()) => {}
         Err(ReceiveError::Interrupted) => return Ok(RunEnd::Terminated),
         Err(e) => {
@@ -174,6 +195,11 @@ pub fn run(cli: &CalibrationCli) -> Result<RunEnd, CalibrationStageError> {
         input.service_name()
     );
     stage.set_state(StageState::Ready);
+    match stage.wait_for_consumers(&[&output], connect_timeout) {
+        Ok(()) => {}
+        Err(ReceiveError::Interrupted) => return Ok(RunEnd::Terminated),
+        Err(e) => return Err(e.into()),
+    }
     let end = stage.run(&[&input], |_wake| {
         let mut unwoken = 0u32;
         while let Some(raw) = input.receive()? {
@@ -197,6 +223,9 @@ pub fn run(cli: &CalibrationCli) -> Result<RunEnd, CalibrationStageError> {
             if unwoken >= WAKE_EVERY {
                 output.wake()?;
                 unwoken = 0;
+            }
+            if raw.header.flags & HEADER_CUT != 0 {
+                stage.checkpoint(&input, &raw.header, STATE_FORMAT, &compensator.checkpoint())?;
             }
         }
         if unwoken > 0 {

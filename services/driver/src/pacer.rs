@@ -19,6 +19,8 @@
 
 use std::time::{Duration, Instant};
 
+use ins_runtime::mono_ns as crate_mono_ns;
+
 /// How fast to deliver samples.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Pace {
@@ -80,6 +82,26 @@ impl Pacer {
     pub fn lag(&mut self, t_ns: i64, now: Instant) -> Duration {
         self.due(t_ns, now)
             .map_or(Duration::ZERO, |due| now.saturating_duration_since(due))
+    }
+
+    /// The anchor as (sample time [ns], CLOCK_MONOTONIC [ns]), to hand to a successor
+    /// process (the clock is the same in every process of the machine).
+    pub fn anchor_mono(&self) -> Option<(i64, u64)> {
+        let (t, wall) = self.anchor?;
+        let now = Instant::now();
+        let mono = crate_mono_ns();
+        let back = now.saturating_duration_since(wall).as_nanos() as u64;
+        Some((t, mono.saturating_sub(back)))
+    }
+
+    /// Continues with a predecessor's anchor (see [`Pacer::anchor_mono`]): samples already due
+    /// go out at once, the rest at the pace.
+    pub fn set_anchor_mono(&mut self, anchor: Option<(i64, u64)>) {
+        self.anchor = anchor.map(|(t, mono)| {
+            let now = Instant::now();
+            let ago = crate_mono_ns().saturating_sub(mono);
+            (t, now.checked_sub(Duration::from_nanos(ago)).unwrap_or(now))
+        });
     }
 
     /// Forget the anchor, e.g. after a pause: the next sample anchors again.

@@ -114,6 +114,24 @@ struct Slot {
     health: StageHealth,
     /// Publish time of the newest heartbeat seen.
     last_beat_ns: u64,
+    /// How long its main thread had made no progress then [ns].
+    unresponsive_ns: u64,
+    /// Whether it was waiting on a full subscriber then.
+    blocked: bool,
+}
+
+/// What a checkpoint of the monitor holds: the IMU stream's counts (the windows of rates and
+/// latencies fill again, and the heartbeats come again).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub struct MonitorCheckpoint {
+    /// IMU samples seen.
+    pub imu_samples: u64,
+    /// Gaps counted.
+    pub imu_gaps: u64,
+    /// Saturated or invalid samples.
+    pub imu_bad_status: u64,
+    /// The next `imu_seq` expected.
+    pub next_imu_seq: Option<u64>,
 }
 
 /// The health logic (see the crate docs).
@@ -155,6 +173,24 @@ impl HealthMonitor {
     /// The limits in use.
     pub fn config(&self) -> &HealthConfig {
         &self.config
+    }
+
+    /// The state a checkpoint holds.
+    pub fn checkpoint(&self) -> MonitorCheckpoint {
+        MonitorCheckpoint {
+            imu_samples: self.imu_samples,
+            imu_gaps: self.imu_gaps,
+            imu_bad_status: self.imu_bad_status,
+            next_imu_seq: self.next_imu_seq,
+        }
+    }
+
+    /// Resumes the counts of a checkpoint.
+    pub fn restore(&mut self, c: MonitorCheckpoint) {
+        self.imu_samples = c.imu_samples;
+        self.imu_gaps = c.imu_gaps;
+        self.imu_bad_status = c.imu_bad_status;
+        self.next_imu_seq = c.next_imu_seq;
     }
 
     /// Whether the IMU stream's end-of-stream sample was seen.
@@ -200,13 +236,16 @@ impl HealthMonitor {
             return;
         }
         slot.last_beat_ns = beat_ns;
+        slot.unresponsive_ns = hb.unresponsive_ms.saturating_mul(1_000_000);
+        slot.blocked = hb.blocked_ms > 0;
         let s = &mut slot.health;
         s.seen = 1;
         s.state = hb.state;
         s.pid = hb.pid;
         s.proc_mean_ns = hb.proc_mean_ns;
         s.proc_max_ns = hb.proc_max_ns;
-        s.dropped = hb.dropped;
+        // Deliveries given up and samples lost at the stage.
+        s.dropped = hb.dropped + hb.lost_hop + hb.lost_excluded;
         s.errors = hb.errors;
     }
 
@@ -222,8 +261,17 @@ impl HealthMonitor {
     /// The health at `now_ns`.
     pub fn status(&mut self, now_ns: u64) -> HealthStatus {
         let mut problems = 0;
+        // The stream has stopped when no sample came for the timeout while the driver is alive
+        // and not held back: a driver waiting on a full consumer (back-pressure) or a silent or
+        // hung one (found stale below, and restarted by the supervisor) is not a stopped sensor.
+        let driver = &self.stages[StageId::Driver as usize];
+        let driver_free = driver.health.seen == 0
+            || (now_ns.saturating_sub(driver.last_beat_ns) <= self.config.stale_after_ns
+                && driver.unresponsive_ns <= self.config.stale_after_ns
+                && !driver.blocked);
         if self.imu_samples > 0
             && !self.imu_ended
+            && driver_free
             && now_ns.saturating_sub(self.last_imu_receipt_ns) > self.config.imu_timeout_ns
         {
             problems |= PROBLEM_IMU_STOPPED;
@@ -237,7 +285,10 @@ impl HealthMonitor {
             let age = now_ns.saturating_sub(slot.last_beat_ns);
             out.heartbeat_age_ns = age;
             let finished = slot.health.state == StageState::Finished as u32;
-            if age > self.config.stale_after_ns && !finished {
+            // Silent, or beating while its main thread makes no progress (not back-pressure:
+            // a stage waiting on a full subscriber is not unresponsive).
+            let hung = slot.unresponsive_ns > self.config.stale_after_ns;
+            if (age > self.config.stale_after_ns || hung) && !finished {
                 out.stale = 1;
                 problems |= PROBLEM_STAGE_STALE;
             }

@@ -11,8 +11,8 @@ use std::time::Duration;
 
 use clap::Parser;
 use ins_messages::StageId;
-use ins_messages::StageState;
 use ins_messages::topics::{HealthTopic, HeartbeatTopic, NavigationTopic, RawImuTopic};
+use ins_messages::{HEADER_CUT, StageState};
 use ins_runtime::{Flow, ReceiveError, RunEnd, Stage, StageArgs, mono_ns};
 
 use crate::{HealthConfig, HealthMonitor};
@@ -70,7 +70,13 @@ pub enum HealthStageError {
     /// The wait loop or the handler.
     #[error(transparent)]
     Run(#[from] ins_runtime::RunError),
+    /// The checkpoint to resume from cannot be used.
+    #[error(transparent)]
+    Restore(#[from] ins_runtime::CheckpointError),
 }
+
+/// Version of the checkpoint state ([`crate::MonitorCheckpoint`]).
+pub const STATE_FORMAT: u32 = 1;
 
 /// Runs the stage; `Ok` at the end of the raw IMU stream or on SIGINT/SIGTERM.
 pub fn run(cli: &HealthCli) -> Result<RunEnd, HealthStageError> {
@@ -80,7 +86,11 @@ pub fn run(cli: &HealthCli) -> Result<RunEnd, HealthStageError> {
     let imu = stage.subscriber::<RawImuTopic>()?;
     let heartbeats = stage.subscriber::<HeartbeatTopic>()?;
     let navigation = stage.subscriber::<NavigationTopic>()?;
-    match imu.connect(Duration::from_secs_f64(cli.connect_timeout_s.max(0.0))) {
+    if let Some(r) = stage.restore(STATE_FORMAT)? {
+        monitor.restore(r.state);
+    }
+    let connect_timeout = Duration::from_secs_f64(cli.connect_timeout_s.max(0.0));
+    match imu.connect(connect_timeout) {
         Ok(()) => {}
         Err(ReceiveError::Interrupted) => return Ok(RunEnd::Terminated),
         Err(e) => {
@@ -89,6 +99,11 @@ pub fn run(cli: &HealthCli) -> Result<RunEnd, HealthStageError> {
         }
     }
     stage.set_state(StageState::Ready);
+    match stage.wait_for_consumers(&[&output], connect_timeout) {
+        Ok(()) => {}
+        Err(ReceiveError::Interrupted) => return Ok(RunEnd::Terminated),
+        Err(e) => return Err(e.into()),
+    }
     let period_ns = stage.options().heartbeat_period.as_nanos() as u64;
     let mut last_status_ns = 0u64;
     let end = stage.run(&[&imu, &heartbeats, &navigation], |_wake| {
@@ -105,6 +120,9 @@ pub fn run(cli: &HealthCli) -> Result<RunEnd, HealthStageError> {
             if sample.header.is_end_of_stream() {
                 ended = true;
                 break;
+            }
+            if sample.header.flags & HEADER_CUT != 0 {
+                stage.checkpoint(&imu, &sample.header, STATE_FORMAT, &monitor.checkpoint())?;
             }
         }
         let now = mono_ns();

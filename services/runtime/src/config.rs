@@ -88,6 +88,9 @@ pub fn load_toml<T: DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
     parse_toml(&text, &origin)
 }
 
+/// Time [ms] the runtime allows for restarting a stage once it is found stale.
+pub const RESTART_MARGIN_MS: u64 = 2000;
+
 /// The `[runtime]` table shared by the supervisor's launch file and the stages.
 #[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -108,8 +111,8 @@ impl Default for RuntimeConfig {
     fn default() -> Self {
         RuntimeConfig {
             domain: "default".to_string(),
-            heartbeat_ms: 200,
-            lossless_give_up_ms: 2000,
+            heartbeat_ms: crate::stage::DEFAULT_HEARTBEAT_MS,
+            lossless_give_up_ms: crate::stage::DEFAULT_GIVE_UP_MS,
             stale_after_ms: 1500,
             log_format: LogFormat::Human,
         }
@@ -128,13 +131,29 @@ impl RuntimeConfig {
                 format!("{} is outside 1..=10000", self.heartbeat_ms),
             ));
         }
-        if self.stale_after_ms <= self.heartbeat_ms {
+        if self.stale_after_ms < 3 * self.heartbeat_ms {
             return Err(ConfigError::invalid(
                 origin,
                 "runtime.stale_after_ms",
                 format!(
-                    "{} must exceed the heartbeat period ({} ms)",
-                    self.stale_after_ms, self.heartbeat_ms
+                    "{} must be at least three heartbeat periods ({} ms)",
+                    self.stale_after_ms,
+                    3 * self.heartbeat_ms
+                ),
+            ));
+        }
+        // A stopped consumer must be found (stale) and restarted before its lossless producer
+        // gives up on it, or the restart costs samples.
+        let needed = self.stale_after_ms + RESTART_MARGIN_MS;
+        if self.lossless_give_up_ms < needed {
+            return Err(ConfigError::invalid(
+                origin,
+                "runtime.lossless_give_up_ms",
+                format!(
+                    "{} is too short: a stopped consumer is found after stale_after_ms ({} ms) \
+                     and restarted within about {RESTART_MARGIN_MS} ms more, so give at least \
+                     {needed} ms",
+                    self.lossless_give_up_ms, self.stale_after_ms
                 ),
             ));
         }
@@ -191,6 +210,15 @@ mod tests {
             ..RuntimeConfig::default()
         };
         assert_eq!(cfg.validate("l.toml").unwrap_err().key, "runtime.domain");
+        assert!(RuntimeConfig::default().validate("l.toml").is_ok());
+        let cfg = RuntimeConfig {
+            lossless_give_up_ms: 2000,
+            stale_after_ms: 1500,
+            ..RuntimeConfig::default()
+        };
+        let e = cfg.validate("l.toml").unwrap_err();
+        assert_eq!(e.key, "runtime.lossless_give_up_ms");
+        assert!(e.to_string().contains("3500"), "{e}");
     }
 
     #[test]

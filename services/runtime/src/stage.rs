@@ -506,11 +506,9 @@ impl Stage {
             return Ok(());
         }
         let start = Instant::now();
-        let mut all: Vec<&dyn crate::ports::Published> = outputs.to_vec();
-        if let Some(c) = &self.checkpoints {
-            all.push(c);
-        }
-        while let Some(o) = all.iter().find(|o| o.publisher_count() > 1) {
+        // (The checkpoint service has a publisher per stage: the supervisor, which keeps the
+        // newest checkpoint of each, is among the consumers waited for below.)
+        while let Some(o) = outputs.iter().find(|o| o.publisher_count() > 1) {
             if start.elapsed() >= timeout {
                 tracing::warn!(
                     service = o.service_name(),

@@ -58,10 +58,21 @@ impl<'a> Commander<'a> {
 
     /// Commands `mode` from sample `from_seq` on. A failed publish is logged: the stages keep
     /// the mode in force, and the run's end or the health watch reports what follows.
-    pub fn command(&mut self, mode: Mode, from_seq: u64, initial: Option<InitialState>) {
+    pub fn command(
+        &mut self,
+        mode: Mode,
+        from_seq: u64,
+        initial: Option<InitialState>,
+    ) -> ModeCommand {
         self.last_id += 1;
         let cmd = mode_command(self.last_id, mode, from_seq, self.site_deg, initial);
-        if let Err(e) = self.out.publish(cmd) {
+        self.republish(&cmd);
+        cmd
+    }
+
+    /// Publishes a command again, unchanged (for a restarted stage that needs it).
+    pub fn republish(&self, cmd: &ModeCommand) {
+        if let Err(e) = self.out.publish(*cmd) {
             tracing::error!("mode command not published: {e}");
         }
     }

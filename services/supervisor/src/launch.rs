@@ -179,7 +179,8 @@ pub struct RawStage {
     pub restart: RawRestart,
 }
 
-/// `restart = { policy = "on-failure", max = 3, window_s = 60, backoff_ms = 200 }`.
+/// `restart = { policy = "on-failure", max = 5, window_s = 60, backoff_ms = 10 }` (the
+/// default for every stage: a restarted stage resumes from its checkpoint).
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RawRestart {
@@ -197,9 +198,9 @@ impl Default for RawRestart {
     fn default() -> Self {
         RawRestart {
             policy: "on-failure".into(),
-            max: 3,
+            max: 5,
             window_s: 60.0,
-            backoff_ms: 200,
+            backoff_ms: 10,
         }
     }
 }

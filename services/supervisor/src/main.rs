@@ -1,8 +1,11 @@
 //! `ins`: the supervisor binary. Subcommands live in `commands/`; the launch file, the mode
 //! sequence, the process management and the outputs in their own modules.
 
+mod accounting;
+mod checkpoints;
 mod commander;
 mod commands;
+mod janitor;
 mod launch;
 mod output;
 mod process;
@@ -53,20 +56,40 @@ enum Command {
     },
 }
 
+/// A command's failure: its message and exit status.
+#[derive(Debug)]
+pub struct Failure {
+    /// Exit status (see `ins run --help`).
+    pub status: u8,
+    /// What went wrong.
+    pub message: String,
+}
+
+impl From<String> for Failure {
+    fn from(message: String) -> Self {
+        Failure { status: 1, message }
+    }
+}
+
+/// Exit status of a run that completed but lost samples on the way.
+pub const EXIT_LOST: u8 = 3;
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result: Result<(), String> = match cli.command {
+    let result: Result<(), Failure> = match cli.command {
         Command::Run(args) => commands::run::run(args),
-        Command::Check { launch, set } => commands::run::check(&launch, &set),
+        Command::Check { launch, set } => {
+            commands::run::check(&launch, &set).map_err(Failure::from)
+        }
         Command::Calibrate { plan, out } => {
-            commands::calibrate::run(&plan, &out).map_err(|e| e.to_string())
+            commands::calibrate::run(&plan, &out).map_err(|e| Failure::from(e.to_string()))
         }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("ins: error: {e}");
-            ExitCode::FAILURE
+            eprintln!("ins: error: {}", e.message);
+            ExitCode::from(e.status)
         }
     }
 }

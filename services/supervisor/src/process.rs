@@ -100,8 +100,14 @@ impl Supervised {
 
     /// Starts the process.
     pub fn start(&mut self) -> std::io::Result<u32> {
+        self.start_with(&[])
+    }
+
+    /// Starts the process with `extra` arguments after its own (a restart's `--restore`).
+    pub fn start_with(&mut self, extra: &[String]) -> std::io::Result<u32> {
         let mut cmd = Command::new(&self.exe);
         cmd.args(&self.args)
+            .args(extra)
             .stdin(Stdio::null())
             .stdout(Stdio::inherit())
             .stderr(Stdio::inherit());
@@ -136,8 +142,8 @@ impl Supervised {
         self.child.is_some()
     }
 
-    /// Checks for an exit and for a due restart. `run_ending`: the data has ended, so nothing
-    /// is restarted any more.
+    /// Checks for an exit and schedules the restart its policy asks for. `run_ending`: the data
+    /// has ended, so nothing is restarted any more.
     pub fn poll(&mut self, run_ending: bool) -> Vec<ChildEvent> {
         let mut events = Vec::new();
         if let Some(child) = &mut self.child
@@ -160,25 +166,6 @@ impl Supervised {
                 restart_in,
             });
         }
-        if self.child.is_none()
-            && let Some(at) = self.restart_at
-            && Instant::now() >= at
-        {
-            match self.start() {
-                Ok(pid) => {
-                    self.restart_count += 1;
-                    events.push(ChildEvent::Restarted {
-                        name: self.plan.name.clone(),
-                        pid,
-                    });
-                }
-                Err(e) => {
-                    tracing::error!(stage = %self.plan.name, "restart failed: {e}");
-                    self.restart_at = None;
-                    self.gave_up = true;
-                }
-            }
-        }
         events
     }
 
@@ -200,6 +187,31 @@ impl Supervised {
     /// Whether a restart is pending.
     pub fn restart_pending(&self) -> bool {
         self.restart_at.is_some()
+    }
+
+    /// Whether a pending restart is due at `now`.
+    pub fn restart_due(&self, now: Instant) -> bool {
+        self.child.is_none() && self.restart_at.is_some_and(|at| now >= at)
+    }
+
+    /// Restarts the process with `extra` arguments; on failure it is given up.
+    pub fn restart(&mut self, extra: &[String]) -> Option<ChildEvent> {
+        match self.start_with(extra) {
+            Ok(pid) => {
+                self.restart_count += 1;
+                Some(ChildEvent::Restarted {
+                    name: self.plan.name.clone(),
+                    pid,
+                })
+            }
+            Err(e) => {
+                tracing::error!(stage = %self.plan.name, "restart failed: {e}");
+                eprintln!("ins: stage {} could not be restarted: {e}", self.plan.name);
+                self.restart_at = None;
+                self.gave_up = true;
+                None
+            }
+        }
     }
 }
 
@@ -290,7 +302,22 @@ impl Children {
         self.list.iter().find(|c| c.plan.name == name)
     }
 
-    /// Polls every stage for exits and due restarts.
+    /// The stage named `name`, to restart it.
+    pub fn get_mut(&mut self, name: &str) -> Option<&mut Supervised> {
+        self.list.iter_mut().find(|c| c.plan.name == name)
+    }
+
+    /// The stages whose restart is due now.
+    pub fn due_restarts(&self) -> Vec<String> {
+        let now = Instant::now();
+        self.list
+            .iter()
+            .filter(|c| c.restart_due(now))
+            .map(|c| c.plan.name.clone())
+            .collect()
+    }
+
+    /// Polls every stage for exits (restarts are the caller's, see [`Children::due_restarts`]).
     pub fn poll(&mut self, run_ending: bool) -> Vec<ChildEvent> {
         self.list
             .iter_mut()

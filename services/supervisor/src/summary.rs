@@ -3,6 +3,7 @@
 use ins_messages::{AlignmentState, HealthStatus, Heartbeat, NavSolution, TruthSample};
 use serde_json::{Value, json};
 
+use crate::run::Carried;
 use crate::sequencer::Transition;
 
 fn deg(x: f64) -> f64 {
@@ -28,6 +29,24 @@ pub struct StageRecord {
     pub restarts: u32,
     /// Its last heartbeat.
     pub heartbeat: Option<Heartbeat>,
+    /// Counts of its incarnations that ended without a checkpoint to hand them on.
+    pub carried: Carried,
+}
+
+impl StageRecord {
+    /// Samples not delivered to it and samples it excluded, over all its incarnations.
+    pub fn lost(&self) -> (u64, u64) {
+        let hb = self.heartbeat.unwrap_or_default();
+        (
+            hb.lost_hop + self.carried.lost_hop,
+            hb.lost_excluded + self.carried.lost_excluded,
+        )
+    }
+
+    /// Deliveries its publishers gave up, over all its incarnations.
+    pub fn dropped(&self) -> u64 {
+        self.heartbeat.map_or(0, |h| h.dropped) + self.carried.dropped
+    }
 }
 
 /// What a run produced, for the summary.
@@ -63,6 +82,16 @@ pub struct RunRecord<'a> {
     pub fault: Option<String>,
     /// Whether a stream ended on an input error.
     pub input_error: bool,
+    /// IMU samples the driver read.
+    pub read: u64,
+    /// IMU samples reflected in the output.
+    pub reflected: u64,
+    /// IMU samples lost end to end.
+    pub lost: u64,
+    /// The first holes in the output (first, last sample).
+    pub holes: Vec<(u64, u64)>,
+    /// Checkpoints received.
+    pub checkpoints: u64,
 }
 
 /// The summary of a run as JSON (`summary.json`).
@@ -82,14 +111,23 @@ pub fn summary_json(r: &RunRecord) -> Value {
         "navigation_vs_truth": navigation_vs_truth(r),
         "samples": samples_json(r),
         "rows": r.rows,
-        "health": r.health.map(|hs| json!({
-            "level": hs.level, "problems": hs.problems, "imu_gaps": hs.imu_gaps,
-            "latency_p50_us": hs.latency_p50_ns as f64 / 1e3, "latency_p99_us": hs.latency_p99_ns as f64 / 1e3,
-        })),
+        "health": r.health.map(|hs| {
+            // Samples lost anywhere make the run's health degraded at least.
+            let (level, problems) = if r.lost > 0 {
+                (hs.level.max(ins_messages::HEALTH_DEGRADED), hs.problems | ins_messages::PROBLEM_DROPPED)
+            } else {
+                (hs.level, hs.problems)
+            };
+            json!({
+                "level": level, "problems": problems, "imu_gaps": hs.imu_gaps,
+                "latency_p50_us": hs.latency_p50_ns as f64 / 1e3, "latency_p99_us": hs.latency_p99_ns as f64 / 1e3,
+            })
+        }),
         "stages": stages_json(&r.stages),
         "wall_s": r.wall_s,
         "fault": r.fault,
         "input_error": r.input_error,
+        "checkpoints": r.checkpoints,
     })
 }
 
@@ -140,19 +178,23 @@ fn navigation_vs_truth(r: &RunRecord) -> Option<Value> {
 }
 
 fn samples_json(r: &RunRecord) -> Value {
-    let dropped: u64 = r
+    let dropped: u64 = r.stages.iter().map(StageRecord::dropped).sum();
+    let attributed: u64 = r
         .stages
         .iter()
-        .filter_map(|s| s.heartbeat.map(|h| h.dropped))
+        .map(|s| {
+            let (a, b) = s.lost();
+            a + b
+        })
         .sum();
-    // IMU samples the driver published, as counted by the health stage (which reads them all).
-    let read = r.health.map(|h| h.imu_samples).unwrap_or(0);
-    let processed = r
-        .last_nav
-        .map(|n| n.header.imu_seq + 1)
-        .or(r.last_checkpoint.map(|a| a.header.imu_seq + 1))
-        .unwrap_or(0);
-    json!({ "read": read, "processed": processed, "dropped": dropped })
+    json!({
+        "read": r.read,
+        "processed": r.reflected,
+        "lost": r.lost,
+        "lost_unattributed": r.lost.saturating_sub(attributed),
+        "holes": r.holes.iter().map(|(a, b)| json!([a, b])).collect::<Vec<_>>(),
+        "dropped": dropped,
+    })
 }
 
 fn stages_json(stages: &[StageRecord]) -> Value {
@@ -165,9 +207,14 @@ fn stages_json(stages: &[StageRecord]) -> Value {
                 "exe": s.exe,
                 "exit": s.exit,
                 "restarts": s.restarts,
+                "lost": {
+                    "total": s.lost().0 + s.lost().1,
+                    "not_delivered": s.lost().0,
+                    "excluded": s.lost().1,
+                },
                 "received": hb.map(|h| h.received),
                 "published": hb.map(|h| h.published),
-                "dropped": hb.map(|h| h.dropped),
+                "dropped": s.dropped(),
                 "errors": hb.map(|h| h.errors),
                 "proc_mean_us": hb.map(|h| h.proc_mean_ns as f64 / 1e3),
                 "proc_max_us": hb.map(|h| h.proc_max_ns as f64 / 1e3),
@@ -240,11 +287,38 @@ pub fn print_summary(s: &serde_json::Value) {
         );
     }
     println!(
-        "samples: read {}, processed {}, dropped {}; rows {}; wall {:.1} s",
+        "samples: read {}, processed {}, lost {}, dropped {}; rows {}; wall {:.1} s",
         s["samples"]["read"],
         s["samples"]["processed"],
+        s["samples"]["lost"],
         s["samples"]["dropped"],
         s["rows"],
         s["wall_s"].as_f64().unwrap_or(0.0)
     );
+    if s["samples"]["lost"].as_u64().unwrap_or(0) > 0 {
+        let by_stage: Vec<String> = s["stages"]
+            .as_object()
+            .map(|m| {
+                m.iter()
+                    .filter(|(_, v)| v["lost"]["total"].as_u64().unwrap_or(0) > 0)
+                    .map(|(k, v)| {
+                        format!(
+                            "{k} {} (not delivered {}, excluded {})",
+                            v["lost"]["total"], v["lost"]["not_delivered"], v["lost"]["excluded"]
+                        )
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        println!(
+            "lost samples by stage: {}; unattributed {}; first holes {}",
+            if by_stage.is_empty() {
+                "none".into()
+            } else {
+                by_stage.join(", ")
+            },
+            s["samples"]["lost_unattributed"],
+            s["samples"]["holes"]
+        );
+    }
 }

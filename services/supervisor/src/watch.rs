@@ -45,6 +45,17 @@ impl HeartbeatWatch {
         self.beats.get(instance).map(|b| &b.hb)
     }
 
+    /// The instance whose heartbeat lists the subscriber port `port` (low 64 bits of its id).
+    pub fn owner_of_port(&self, port: u64) -> Option<&str> {
+        if port == 0 {
+            return None;
+        }
+        self.beats
+            .iter()
+            .find(|(_, b)| b.hb.input_ports.contains(&port))
+            .map(|(n, _)| n.as_str())
+    }
+
     /// How long the stage `instance`, running as process `pid`, has been silent, if it is past
     /// its start-up (Ready or Running) and silent for longer than the limit at `now`. A
     /// heartbeat of another pid (a predecessor) does not count.

@@ -181,6 +181,11 @@ pub struct DriverCli {
     /// Longest wait for --wait-ready [s].
     #[arg(long, default_value_t = 30.0, help_heading = "Pacing")]
     pub ready_timeout_s: f64,
+    /// Checkpoint cadence [s of sample time]: the first sample of every interval (counted
+    /// from the first sample) is flagged as a cut, after which every stage publishes its
+    /// checkpoint (README "Recovery"); the alignment's protocol checkpoints use the same rule.
+    #[arg(long, default_value_t = 1.0, value_parser = parse_checkpoint, help_heading = "Pacing")]
+    pub checkpoint_s: f64,
 }
 
 fn parse_attitude(text: &str) -> Result<Euler, String> {
@@ -199,6 +204,17 @@ fn parse_attitude(text: &str) -> Result<Euler, String> {
             .ok_or_else(|| format!("`{part}` is not a finite number of degrees"))?;
     }
     Ok(Euler::from_degrees(v[0], v[1], v[2]))
+}
+
+fn parse_checkpoint(text: &str) -> Result<f64, String> {
+    let v: f64 = text.parse().map_err(|e| format!("{e}"))?;
+    if v.is_finite() && (1e-3..=3600.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!(
+            "{text} is not a checkpoint interval between 0.001 and 3600 s"
+        ))
+    }
 }
 
 fn parse_speed(text: &str) -> Result<f64, String> {

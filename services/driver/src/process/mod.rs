@@ -25,6 +25,7 @@
 mod cli;
 mod open;
 mod outputs;
+mod recovery;
 mod stream;
 mod summary;
 mod wire;
@@ -44,6 +45,7 @@ use stream::Driver;
 
 pub use cli::{DriverCli, EXIT_STATUS_HELP, FormatArg, GradeArg, OnError, SimKind};
 pub use open::{open_source, road_script};
+pub use recovery::Cutter;
 pub use summary::Summary;
 pub use wire::{raw_imu, truth_sample, wire_status};
 
@@ -138,8 +140,19 @@ pub fn run(cli: &DriverCli) -> (Option<Summary>, Result<(), DriverError>) {
         (Err(e), _) => Some(e),
         (_, Err(e)) => Some(e.into()),
         (Ok(source), Ok(baro)) => {
-            let ready = stage.wait_for_ready(&names, timeout);
+            let restored = match stage.restore::<recovery::DriverState>(recovery::STATE_FORMAT) {
+                Ok(r) => r,
+                Err(e) => return (None, Err(DriverError::Setup(e.to_string()))),
+            };
+            let ready = if stage.is_successor() {
+                stage.wait_for_consumers(&[&outputs.imu, &outputs.truth, &outputs.aiding], timeout)
+            } else {
+                stage.wait_for_ready(&names, timeout)
+            };
             let mut driver = Driver::new(&stage, &mut outputs, source, baro, truth_csv, cli);
+            if let Some(r) = restored {
+                driver.resume_from(r.state);
+            }
             return driver.finish(ready);
         }
     };

@@ -42,6 +42,16 @@ impl Outputs {
         })
     }
 
+    /// Whether the height aiding stream is still open.
+    pub(super) fn aiding_open(&self) -> bool {
+        self.aiding_open
+    }
+
+    /// Takes over whether the height aiding stream is still open (a restarted driver).
+    pub(super) fn set_aiding_open(&mut self, open: bool) {
+        self.aiding_open = open;
+    }
+
     /// The header of an end-of-stream sample, flagged as a stream error if `error`.
     fn eos_header(next_seq: u64, t_ns: i64, error: bool) -> Header {
         Header {

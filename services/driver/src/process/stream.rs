@@ -4,10 +4,11 @@
 use std::io::BufReader;
 use std::time::{Duration, Instant};
 
-use ins_messages::{Header, HeightAiding, StageState};
+use ins_messages::{HEADER_CUT, Header, HeightAiding, StageState};
 use ins_runtime::{ReceiveError, Stage, mono_ns};
 
 use super::outputs::Outputs;
+use super::recovery::{Cutter, DriverState, STATE_FORMAT};
 use super::summary::{Progress, Summary};
 use super::wire::{raw_imu, truth_sample};
 use super::{DriverCli, DriverError, OnError, setup};
@@ -47,6 +48,9 @@ pub(super) struct Driver<'a> {
     next_seq: u64,
     last_t_ns: i64,
     logged_baro_skip: bool,
+    cutter: Cutter,
+    /// The state to resume from (a restarted driver).
+    restored: Option<DriverState>,
 }
 
 impl<'a> Driver<'a> {
@@ -75,7 +79,73 @@ impl<'a> Driver<'a> {
             next_seq: 0,
             last_t_ns: 0,
             logged_baro_skip: false,
+            cutter: Cutter::new(cli.checkpoint_s),
+            restored: None,
         }
+    }
+
+    /// Resumes where a predecessor stopped: the source is read up to that point again when
+    /// streaming starts, without publishing.
+    pub(super) fn resume_from(&mut self, state: DriverState) {
+        self.restored = Some(state);
+    }
+
+    /// The checkpoint state now.
+    fn state(&self) -> DriverState {
+        DriverState {
+            next_seq: self.next_seq,
+            last_t_ns: self.last_t_ns,
+            cutter: self.cutter,
+            truth_count: self.outputs.truth_count,
+            aiding_count: self.outputs.aiding_count,
+            truth_open: self.outputs.truth_open,
+            aiding_open: self.outputs.aiding_open(),
+            pace_anchor: self.pacer.anchor_mono(),
+        }
+    }
+
+    fn checkpoint(&self) -> Result<(), DriverError> {
+        self.stage
+            .checkpoint_source(self.next_seq, self.last_t_ns, STATE_FORMAT, &self.state())
+            .map_err(|e| setup("checkpoint")(&e))
+    }
+
+    /// Reads the source (and the height file) up to where the predecessor stopped, writing
+    /// the truth file again, without publishing.
+    fn fast_forward(&mut self, state: DriverState) -> Result<(), DriverError> {
+        for k in 0..state.next_seq {
+            if k.is_multiple_of(CHECK_EVERY) {
+                self.stage.tick();
+            }
+            let Some(item) = self.source.next_sample() else {
+                return Err(DriverError::Setup(format!(
+                    "the checkpoint is at sample {} but the source ends at {k}",
+                    state.next_seq
+                )));
+            };
+            let (record, truth) = item?;
+            while self.pending_baro.is_some_and(|b| b.t_ns < record.t_ns) {
+                self.pending_baro = self.pull_baro()?;
+            }
+            if let (Some(w), Some(t)) = (self.truth_csv.as_mut(), truth) {
+                w.write(&t)
+                    .map_err(|e| setup("writing the truth file")(&e))?;
+            }
+        }
+        self.next_seq = state.next_seq;
+        self.last_t_ns = state.last_t_ns;
+        self.cutter = state.cutter;
+        self.outputs.truth_count = state.truth_count;
+        self.outputs.aiding_count = state.aiding_count;
+        self.outputs.truth_open = state.truth_open;
+        self.outputs.set_aiding_open(state.aiding_open);
+        self.pacer.set_anchor_mono(state.pace_anchor);
+        tracing::info!(
+            next_seq = self.next_seq,
+            "resumed at sample {}",
+            self.next_seq
+        );
+        Ok(())
     }
 
     /// Streams (once the consumers are ready), ends the streams, and reports.
@@ -174,13 +244,19 @@ impl<'a> Driver<'a> {
 
     fn stream(&mut self) -> Result<End, DriverError> {
         let paced = self.paced;
-        // Streams with nothing to carry end now, so no consumer waits on them.
-        if matches!(self.source, Source::Replay(_)) {
-            self.outputs.end_truth(0, 0, false)?;
-        }
         self.pending_baro = self.pull_baro()?;
-        if self.pending_baro.is_none() {
-            self.outputs.end_aiding(0, 0, false)?;
+        if let Some(state) = self.restored.take() {
+            self.fast_forward(state)?;
+        } else {
+            // Streams with nothing to carry end now, so no consumer waits on them.
+            if matches!(self.source, Source::Replay(_)) {
+                self.outputs.end_truth(0, 0, false)?;
+            }
+            if self.pending_baro.is_none() {
+                self.outputs.end_aiding(0, 0, false)?;
+            }
+            // A successor always finds a checkpoint, even of nothing published yet.
+            self.checkpoint()?;
         }
         self.stage.set_state(StageState::Running);
         let mut progress = Progress::new();
@@ -216,7 +292,11 @@ impl<'a> Driver<'a> {
                     wait = self.pacer.wait(record.t_ns, Instant::now());
                 }
             }
-            let raw = raw_imu(&record, mono_ns());
+            let mut raw = raw_imu(&record, mono_ns());
+            let cut = self.cutter.is_cut(record.t_ns);
+            if cut {
+                raw.header.flags |= HEADER_CUT;
+            }
             self.outputs
                 .imu
                 .publish_without_wake(raw)
@@ -240,6 +320,9 @@ impl<'a> Driver<'a> {
             unwoken += 1;
             if unwoken >= wake_every {
                 self.wake(&mut unwoken, &mut truth_unwoken)?;
+            }
+            if cut {
+                self.checkpoint()?;
             }
         }
         self.wake(&mut unwoken, &mut truth_unwoken)?;

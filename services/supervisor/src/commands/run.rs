@@ -19,7 +19,9 @@ Examples:
   ins run launch/default.toml --set source.duration_s=300 --set site.lat_deg=40
   ins run --realtime                        pace the replay at the sensor rate
 
-Exit status: 0 on success; 1 with a message saying what is wrong otherwise.";
+Exit status: 0 on success; 1 with a message saying what is wrong (set-up, bad input, a fault,
+an interruption); 2 bad arguments; 3 the run completed but IMU samples were lost on the way
+(the summary says how many and where).";
 
 /// Replay file formats.
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -117,12 +119,12 @@ fn absolute(p: &Path) -> String {
 }
 
 /// Runs `ins run`.
-pub fn run(args: RunArgs) -> Result<(), String> {
+pub fn run(args: RunArgs) -> Result<(), crate::Failure> {
     ins_runtime::logging::init_logging(ins_runtime::logging::LogFormat::Human, "warn");
     let mut set = Vec::new();
     if let Some(imu) = &args.imu {
         if !imu.is_file() {
-            return Err(format!("--imu {}: no such file", imu.display()));
+            return Err(format!("--imu {}: no such file", imu.display()).into());
         }
         set.push("source.kind=replay".to_string());
         set.push(format!("source.path={}", absolute(imu)));
@@ -199,9 +201,16 @@ pub fn run(args: RunArgs) -> Result<(), String> {
     if let Some(dir) = &plan.output_dir {
         prepare_output(dir).map_err(|e| e.to_string())?;
     }
-    crate::run::run(&plan, &opts)
-        .map(|_| ())
-        .map_err(|e| e.to_string())
+    crate::run::run(&plan, &opts).map(|_| ()).map_err(|e| {
+        let status = match e {
+            crate::run::RunFailure::Lost { .. } => crate::EXIT_LOST,
+            _ => 1,
+        };
+        crate::Failure {
+            status,
+            message: e.to_string(),
+        }
+    })
 }
 
 /// Runs `ins check`.

@@ -1,17 +1,21 @@
 //! The supervisor's event loop: one wake-up takes what every input holds and hands it to the
 //! part that deals with it, in the order of the protocol (README "Processes and services").
 
+use std::collections::BTreeMap;
 use std::io::IsTerminal;
 use std::time::{Duration, Instant};
 
 use ins_messages::{
-    ALIGN_CHECKPOINT, AlignmentState, HEADER_STREAM_ERROR, HealthStatus, Mode, NavSolution,
+    ALIGN_CHECKPOINT, AlignmentState, HEADER_STREAM_ERROR, HealthStatus, Heartbeat, Mode,
+    ModeCommand, NavSolution, StageState,
 };
 use ins_runtime::Flow;
-use ins_runtime::cleanup::cleanup_dead_nodes;
 
 use super::ports::Ports;
+use crate::accounting::Accounting;
+use crate::checkpoints::CheckpointKeeper;
 use crate::commander::Commander;
+use crate::janitor::Janitor;
 use crate::launch::LaunchPlan;
 use crate::output::{SolutionWriter, alignment_row, nav_row};
 use crate::process::{ChildEvent, Children};
@@ -27,6 +31,8 @@ const STALL_LIMIT: Duration = Duration::from_secs(10);
 const FINISH_LIMIT: Duration = Duration::from_secs(5);
 /// Period of the progress line on a terminal.
 const PROGRESS_PERIOD: Duration = Duration::from_millis(500);
+/// A successor that is not ready after this long: its predecessor's node is cleaned anyway.
+const SUCCESSOR_READY_LIMIT: Duration = Duration::from_secs(10);
 
 type BoxError = Box<dyn std::error::Error + Send + Sync>;
 
@@ -36,6 +42,22 @@ struct AlignmentProgress {
     last_checkpoint: Option<AlignmentState>,
     navigate_report: Option<AlignmentState>,
     done: bool,
+    /// The last report taken.
+    last_seq: Option<u64>,
+    /// The answer to every checkpoint report, by its sample, for a restarted alignment that
+    /// repeats a report.
+    answers: BTreeMap<u64, ModeCommand>,
+}
+
+/// Counts of a stage's incarnations that ended without handing them on in a checkpoint.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Carried {
+    /// Samples not delivered to it.
+    pub lost_hop: u64,
+    /// Samples it excluded.
+    pub lost_excluded: u64,
+    /// Deliveries its publishers gave up.
+    pub dropped: u64,
 }
 
 /// How far the navigation has come.
@@ -43,6 +65,8 @@ struct AlignmentProgress {
 struct NavigationProgress {
     /// First sample navigated (known once Navigate is commanded).
     start: Option<u64>,
+    /// The Navigate command, for a restarted attitude or navigation stage.
+    command: Option<ModeCommand>,
     first: Option<NavSolution>,
     last: Option<NavSolution>,
     done: bool,
@@ -62,6 +86,18 @@ pub struct Supervisor<'a> {
     truth: TruthKeeper,
     watch: HeartbeatWatch,
     health: HealthReactions,
+    keeper: CheckpointKeeper,
+    janitor: Option<Janitor>,
+    accounting: Accounting,
+    /// Successors started, by stage: pid, when; their predecessor's node is cleaned once they
+    /// are ready.
+    successors: BTreeMap<String, (u32, Instant)>,
+    /// Counts of dead incarnations not carried by a checkpoint, by stage.
+    carried: BTreeMap<String, Carried>,
+    /// Stages whose waiting on a full subscriber was reported.
+    blocked_reported: BTreeMap<String, bool>,
+    /// Consumers of each stage's outputs, for a successor's `--consumers`.
+    consumers: BTreeMap<String, Vec<String>>,
     /// The fault that ends the run.
     pub fault: Option<String>,
     stream_error: bool,
@@ -74,17 +110,20 @@ pub struct Supervisor<'a> {
 }
 
 impl<'a> Supervisor<'a> {
-    /// The supervisor of started stages. `aligning`: the run starts with the alignment (else
-    /// it navigates from sample 0).
+    /// The supervisor of started stages. `navigate`: the Navigate command from sample 0 when
+    /// the alignment is skipped (else the run starts with the alignment).
     pub fn new(
         plan: &'a LaunchPlan,
         domain: &'a ins_runtime::Domain,
         commander: Commander<'a>,
         children: Children,
         writer: SolutionWriter,
-        aligning: bool,
+        keeper: CheckpointKeeper,
+        navigate: Option<ModeCommand>,
     ) -> Self {
+        let aligning = navigate.is_none();
         let now = Instant::now();
+        let active: Vec<String> = children.iter().map(|c| c.plan.name.clone()).collect();
         Supervisor {
             plan,
             domain,
@@ -98,11 +137,19 @@ impl<'a> Supervisor<'a> {
             },
             navigation: NavigationProgress {
                 start: (!aligning).then_some(0),
+                command: navigate,
                 ..NavigationProgress::default()
             },
             truth: TruthKeeper::default(),
             watch: HeartbeatWatch::new(Duration::from_millis(plan.runtime.stale_after_ms)),
             health: HealthReactions::default(),
+            keeper,
+            janitor: Some(Janitor::start(domain)),
+            accounting: Accounting::default(),
+            successors: BTreeMap::new(),
+            carried: BTreeMap::new(),
+            blocked_reported: BTreeMap::new(),
+            consumers: consumers_of(plan, &active),
             fault: None,
             stream_error: false,
             write_error: None,
@@ -116,6 +163,11 @@ impl<'a> Supervisor<'a> {
     /// One wake-up of the event loop.
     pub fn step(&mut self, ports: &Ports) -> Result<Flow, BoxError> {
         self.commander.update_connections();
+        // Checkpoints first: a stage publishes its checkpoint before the report that follows,
+        // so the newest one is kept before anything depends on it.
+        while let Some(cp) = ports.checkpoints.receive()? {
+            self.keeper.on_checkpoint(&cp);
+        }
         let mut got_data = false;
         while let Some(r) = ports.alignment.receive()? {
             got_data = true;
@@ -132,20 +184,42 @@ impl<'a> Supervisor<'a> {
             self.truth.locate_start(s);
         }
         while let Some(hb) = ports.heartbeats.receive()? {
-            self.watch.on_beat(hb, Instant::now());
+            self.on_heartbeat(hb);
         }
         self.kill_silent_stages();
         while let Some(hs) = ports.health.receive()? {
             self.on_health(hs);
         }
         self.poll_children();
+        self.restart_due();
+        if let Some(j) = self.janitor.as_mut() {
+            let removed = j.take_removed();
+            if removed > 0 {
+                tracing::info!("removed {removed} dead node(s)");
+            }
+        }
         self.show_progress();
         Ok(self.decide_end(got_data))
     }
 
     /// Alignment reports: rows, and the mode sequence at checkpoints.
     fn on_alignment(&mut self, r: AlignmentState) {
+        if self
+            .alignment
+            .last_seq
+            .is_some_and(|l| r.header.imu_seq <= l)
+        {
+            // A restarted alignment repeating itself: answer a repeated checkpoint again.
+            if r.flags & ALIGN_CHECKPOINT != 0
+                && let Some(cmd) = self.alignment.answers.get(&r.header.imu_seq)
+            {
+                self.commander.republish(cmd);
+            }
+            return;
+        }
+        self.alignment.last_seq = Some(r.header.imu_seq);
         if r.header.is_end_of_stream() {
+            self.accounting.end_of_stream(r.header.imu_seq);
             self.alignment.done = true;
             self.stream_error |= r.header.flags & HEADER_STREAM_ERROR != 0;
             if self.navigation.start.is_none() && self.fault.is_none() {
@@ -157,6 +231,7 @@ impl<'a> Supervisor<'a> {
         if self.navigation.start.is_some() || self.fault.is_some() {
             return;
         }
+        self.accounting.reflect(r.header.imu_seq);
         if let Err(e) = self.writer.push(alignment_row(&r, self.plan.site)) {
             self.write_error = Some(e.to_string());
         }
@@ -166,12 +241,15 @@ impl<'a> Supervisor<'a> {
         self.alignment.last_checkpoint = Some(r);
         let d = self.sequencer.on_checkpoint(&r);
         let next = r.header.imu_seq + 1;
-        match d.mode {
+        let answer = match d.mode {
             Mode::Navigate => {
                 self.alignment.navigate_report = Some(r);
                 self.navigation.start = Some(next);
-                self.commander
+                let cmd = self
+                    .commander
                     .command(Mode::Navigate, next, Some((r.q_bn, [0.0; 3])));
+                self.navigation.command = Some(cmd);
+                cmd
             }
             Mode::Fault => {
                 let why = d
@@ -180,10 +258,11 @@ impl<'a> Supervisor<'a> {
                     .map(|t| t.reason.clone())
                     .unwrap_or_default();
                 self.fault = Some(format!("alignment fault: {why}"));
-                self.commander.command(Mode::Fault, next, None);
+                self.commander.command(Mode::Fault, next, None)
             }
             m => self.commander.command(m, next, None),
-        }
+        };
+        self.alignment.answers.insert(r.header.imu_seq, answer);
         if let Some(t) = d.transition {
             eprintln!(
                 "ins: t={:.1} s  {} -> {}: {}",
@@ -198,6 +277,7 @@ impl<'a> Supervisor<'a> {
     /// Navigation solutions: rows from the commanded start on.
     fn on_navigation(&mut self, n: NavSolution) {
         if n.header.is_end_of_stream() {
+            self.accounting.end_of_stream(n.header.imu_seq);
             self.navigation.done = true;
             self.stream_error |= n.header.flags & HEADER_STREAM_ERROR != 0;
             return;
@@ -205,6 +285,7 @@ impl<'a> Supervisor<'a> {
         if self.navigation.start.is_none_or(|s| n.header.imu_seq < s) {
             return;
         }
+        self.accounting.reflect(n.header.imu_seq);
         self.navigation.first.get_or_insert(n);
         if let Err(e) = self.writer.push(nav_row(&n)) {
             self.write_error = Some(e.to_string());
@@ -212,21 +293,69 @@ impl<'a> Supervisor<'a> {
         self.navigation.last = Some(n);
     }
 
-    /// A stage past its start-up whose heartbeat stopped is hung: kill it, so its restart
-    /// policy applies.
-    fn kill_silent_stages(&self) {
+    /// A stage past its start-up whose heartbeat stopped, or whose main thread has made no
+    /// progress for the stale limit while not waiting on a full subscriber, is hung: kill it,
+    /// so its restart policy applies. A stage waiting on a full subscriber (back-pressure) is
+    /// not killed; the one it waits on is judged by its own heartbeat.
+    fn kill_silent_stages(&mut self) {
         let now = Instant::now();
+        let stale_ms = self.plan.runtime.stale_after_ms;
         for c in self.children.iter() {
-            if let Some(pid) = c.pid()
-                && let Some(silent) = self.watch.silent_for(&c.plan.name, pid, now)
-            {
+            let Some(pid) = c.pid() else { continue };
+            if let Some(silent) = self.watch.silent_for(&c.plan.name, pid, now) {
                 eprintln!(
                     "ins: stage {} sent no heartbeat for {} ms; killing it",
                     c.plan.name,
                     silent.as_millis()
                 );
                 c.signal(libc::SIGKILL);
+            } else if let Some(hb) = self.watch.last(&c.plan.name).filter(|h| h.pid == pid) {
+                if hb.unresponsive_ms > stale_ms {
+                    eprintln!(
+                        "ins: stage {} made no progress for {} ms (not waiting on a consumer); \
+                         killing it",
+                        c.plan.name, hb.unresponsive_ms
+                    );
+                    c.signal(libc::SIGKILL);
+                }
+                let blocked = hb.blocked_ms > stale_ms;
+                let reported = self
+                    .blocked_reported
+                    .entry(c.plan.name.clone())
+                    .or_default();
+                if blocked && !*reported {
+                    eprintln!(
+                        "ins: stage {} waits {} ms on {} (back-pressure, not a fault of it)",
+                        c.plan.name,
+                        hb.blocked_ms,
+                        blocked_on(hb, &self.watch)
+                    );
+                }
+                *reported = blocked;
             }
+        }
+    }
+
+    /// A heartbeat; a restarted stage's first one as Ready lets its predecessor's node go.
+    fn on_heartbeat(&mut self, hb: Heartbeat) {
+        let name = hb.instance_name().to_string();
+        let ready = matches!(
+            StageState::from_wire(hb.state),
+            Some(StageState::Ready | StageState::Running | StageState::Finished)
+        );
+        if let Some((pid, _)) = self.successors.get(&name)
+            && *pid == hb.pid
+            && ready
+        {
+            self.successors.remove(&name);
+            self.clean_up();
+        }
+        self.watch.on_beat(hb, Instant::now());
+    }
+
+    fn clean_up(&mut self) {
+        if let Some(j) = self.janitor.as_mut() {
+            j.request();
         }
     }
 
@@ -266,9 +395,13 @@ impl<'a> Supervisor<'a> {
                     success,
                     restart_in,
                 } => {
-                    if !success {
-                        // Its node is dead: remove its resources before anything waits on it.
-                        let _ = cleanup_dead_nodes(self.domain);
+                    self.carry(&name);
+                    if !success && restart_in.is_none() {
+                        // Its node is dead and nothing will take its place: remove it now.
+                        // A restarted stage's predecessor stays until the successor is ready,
+                        // holding a lossless producer upstream at its full queue, so that the
+                        // resend history covers what the successor needs.
+                        self.clean_up();
                     }
                     match restart_in {
                         Some(d) => eprintln!(
@@ -286,9 +419,7 @@ impl<'a> Supervisor<'a> {
                         None => tracing::info!(stage = %name, "stage finished ({status})"),
                     }
                 }
-                ChildEvent::Restarted { name, pid } => {
-                    eprintln!("ins: stage {name} restarted (pid {pid})");
-                }
+                ChildEvent::Restarted { .. } => {}
             }
         }
     }
@@ -326,6 +457,17 @@ impl<'a> Supervisor<'a> {
     /// Whether the run is over: the data has ended and the stages have exited, a fault, or a
     /// pipeline that stalled after the driver ended.
     fn decide_end(&mut self, got_data: bool) -> Flow {
+        let late: Vec<String> = self
+            .successors
+            .iter()
+            .filter(|(_, (_, at))| at.elapsed() > SUCCESSOR_READY_LIMIT)
+            .map(|(n, _)| n.clone())
+            .collect();
+        for n in late {
+            tracing::warn!(stage = %n, "restarted stage not ready in time: cleaning up anyway");
+            self.successors.remove(&n);
+            self.clean_up();
+        }
         let data_done =
             self.navigation.done || (self.alignment.done && self.navigation.start.is_none());
         if got_data {
@@ -365,7 +507,10 @@ impl<'a> Supervisor<'a> {
         while let Ok(Some(hb)) = ports.heartbeats.receive() {
             self.watch.on_beat(hb, Instant::now());
         }
-        let _ = cleanup_dead_nodes(self.domain);
+        if let Some(j) = self.janitor.take() {
+            j.finish();
+        }
+        let _ = ins_runtime::cleanup::cleanup_dead_nodes(self.domain);
         if let Err(e) = self.writer.finish() {
             self.write_error = Some(e.to_string());
         }
@@ -402,6 +547,7 @@ impl<'a> Supervisor<'a> {
                     exit: c.last_exit.clone(),
                     restarts: c.restart_count,
                     heartbeat: self.watch.last(&c.plan.name).copied(),
+                    carried: self.carried.get(&c.plan.name).copied().unwrap_or_default(),
                 })
                 .collect(),
             health: self.health.last().copied(),
@@ -409,6 +555,111 @@ impl<'a> Supervisor<'a> {
             wall_s: self.started.elapsed().as_secs_f64(),
             fault: self.fault.clone(),
             input_error: self.stream_error,
+            read: self.accounting.read(),
+            reflected: self.accounting.reflected(),
+            lost: self.accounting.lost(),
+            holes: self.accounting.holes(),
+            checkpoints: self.keeper.received(),
         }
     }
+
+    /// Restarts the stages whose backoff is over, each from its latest checkpoint.
+    fn restart_due(&mut self) {
+        for name in self.children.due_restarts() {
+            let mut extra = Vec::new();
+            match self.keeper.restore_file(&name) {
+                Ok(Some(path)) => extra.extend(["--restore".into(), path.display().to_string()]),
+                Ok(None) => {}
+                Err(e) => eprintln!(
+                    "ins: stage {name}: cannot hand on its checkpoint ({e}); it starts afresh"
+                ),
+            }
+            if let Some(list) = self.consumers.get(&name).filter(|l| !l.is_empty()) {
+                extra.extend(["--consumers".into(), list.join(",")]);
+            }
+            let Some(c) = self.children.get_mut(&name) else {
+                continue;
+            };
+            if let Some(ev) = c.restart(&extra) {
+                if let ChildEvent::Restarted { pid, .. } = ev {
+                    eprintln!("ins: stage {name} restarted (pid {pid})");
+                    self.successors.insert(name.clone(), (pid, Instant::now()));
+                }
+                // A restarted attitude or navigation stage needs the Navigate command even if
+                // later commands replaced it in the history.
+                if matches!(name.as_str(), "attitude" | "navigation")
+                    && let Some(cmd) = self.navigation.command
+                {
+                    self.commander.republish(&cmd);
+                }
+            } else {
+                self.clean_up();
+                if self.fault.is_none() {
+                    self.fault = Some(format!("stage {name} could not be restarted"));
+                }
+            }
+        }
+    }
+
+    /// When a stage exits: the counts of the incarnation that ended, unless its successor will
+    /// take them over from a checkpoint.
+    fn carry(&mut self, name: &str) {
+        let Some(hb) = self.watch.last(name).copied() else {
+            return;
+        };
+        let from_checkpoint = self.keeper.latest(name).is_some();
+        if from_checkpoint {
+            return;
+        }
+        let c = self.carried.entry(name.to_string()).or_default();
+        c.lost_hop += hb.lost_hop;
+        c.lost_excluded += hb.lost_excluded;
+        c.dropped += hb.dropped;
+    }
+}
+
+/// Who a stage waits on: the instance whose heartbeat lists the subscriber port, and the
+/// service.
+fn blocked_on(hb: &Heartbeat, watch: &HeartbeatWatch) -> String {
+    let service = ins_messages::topics::topic_of_number(hb.blocked_topic)
+        .map(|t| t.service_name())
+        .unwrap_or_else(|| "a service".into());
+    match watch.owner_of_port(hb.blocked_receiver) {
+        Some(who) => format!("{who} ({service})"),
+        None => format!("a subscriber of {service}"),
+    }
+}
+
+/// The consumers of each stage's outputs (the supervisor consumes every stage's checkpoints).
+fn consumers_of(plan: &LaunchPlan, active: &[String]) -> BTreeMap<String, Vec<String>> {
+    let has = |s: &str| active.iter().any(|a| a == s);
+    let list = |names: &[&str]| -> Vec<String> {
+        names
+            .iter()
+            .filter(|n| **n == "supervisor" || has(n))
+            .map(|n| n.to_string())
+            .collect()
+    };
+    let mut m = BTreeMap::new();
+    let baro = plan.baro.is_some();
+    m.insert(
+        "driver".into(),
+        list(if baro {
+            &["calibration", "health", "navigation", "supervisor"]
+        } else {
+            &["calibration", "health", "supervisor"]
+        }),
+    );
+    m.insert(
+        "calibration".into(),
+        list(&["alignment", "attitude", "supervisor"]),
+    );
+    m.insert("alignment".into(), list(&["supervisor"]));
+    m.insert("attitude".into(), list(&["navigation", "supervisor"]));
+    m.insert(
+        "navigation".into(),
+        list(&["attitude", "health", "supervisor"]),
+    );
+    m.insert("health".into(), list(&["supervisor"]));
+    m
 }

@@ -17,11 +17,13 @@ use ins_messages::{Mode, StageState};
 use ins_runtime::Domain;
 use ins_runtime::cleanup::cleanup_dead_nodes;
 
+use crate::checkpoints::CheckpointKeeper;
 use crate::commander::Commander;
 use crate::launch::{LaunchPlan, STAGES, SourcePlan};
 use crate::output::SolutionWriter;
 use crate::process::Children;
 use crate::summary::{print_summary, summary_json};
+pub use event_loop::Carried;
 use event_loop::Supervisor;
 use ports::Ports;
 pub use stage_args::stage_args;
@@ -47,6 +49,17 @@ pub enum RunFailure {
     /// Interrupted by SIGINT/SIGTERM.
     #[error("interrupted; outputs so far were written")]
     Interrupted,
+    /// The run completed, but samples were lost on the way (exit status 3).
+    #[error(
+        "{lost} of {read} IMU samples were lost on the way (see the summary for where); the \
+         solution has gaps"
+    )]
+    Lost {
+        /// Samples lost.
+        lost: u64,
+        /// Samples read.
+        read: u64,
+    },
 }
 
 /// Runs a checked launch plan. Returns the summary JSON.
@@ -55,14 +68,20 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     let ports = Ports::open(plan, &domain)?;
     let aligning = opts.initial_attitude.is_none();
     let mut commander = Commander::new(&ports.mode, plan.site);
-    first_command(&mut commander, opts);
+    let navigate = first_command(&mut commander, opts);
     let mut children = start_stages(plan, aligning)?;
     let simulated = matches!(plan.source, SourcePlan::Sim { .. });
-    let writer = ports
-        .connect(&mut children, aligning, simulated)
-        .and_then(|()| open_writer(plan));
-    let writer = match writer {
-        Ok(w) => w,
+    let stages = children.iter().count();
+    let opened = ports
+        .connect(&mut children, aligning, simulated, stages)
+        .and_then(|()| open_writer(plan))
+        .and_then(|w| {
+            CheckpointKeeper::new(plan.output_dir.as_deref())
+                .map(|k| (w, k))
+                .map_err(|e| RunFailure::Setup(format!("cannot create the state folder: {e}")))
+        });
+    let (writer, keeper) = match opened {
+        Ok(x) => x,
         Err(e) => {
             children.shutdown(Duration::from_secs(2));
             let _ = cleanup_dead_nodes(&domain);
@@ -70,7 +89,7 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
         }
     };
     ports.stage.set_state(StageState::Ready);
-    let mut sup = Supervisor::new(plan, &domain, commander, children, writer, aligning);
+    let mut sup = Supervisor::new(plan, &domain, commander, children, writer, keeper, navigate);
     let end = ports
         .stage
         .run(&ports.wakeables(), |_wake| sup.step(&ports));
@@ -99,7 +118,7 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
             sup.mode().name()
         );
     }
-    outcome(&sup, interrupted).map(|()| summary)
+    outcome(&sup, interrupted, &summary).map(|()| summary)
 }
 
 /// The run's domain, after removing the dead nodes an earlier run killed with SIGKILL left
@@ -117,8 +136,11 @@ fn open_domain(plan: &LaunchPlan) -> Result<Domain, RunFailure> {
 }
 
 /// The first mode command: coarse leveling from sample 0, or Navigate from the given attitude
-/// and velocity when the alignment is skipped.
-fn first_command(commander: &mut Commander, opts: &RunOptions) {
+/// and velocity when the alignment is skipped (returned).
+fn first_command(
+    commander: &mut Commander,
+    opts: &RunOptions,
+) -> Option<ins_messages::ModeCommand> {
     match opts.initial_attitude {
         Some(att) => {
             let q = ins_navmath::rotation::Euler::new(
@@ -127,13 +149,16 @@ fn first_command(commander: &mut Commander, opts: &RunOptions) {
                 att[2].to_radians(),
             )
             .to_quat();
-            commander.command(
+            Some(commander.command(
                 Mode::Navigate,
                 0,
                 Some(([q.w, q.i, q.j, q.k], opts.initial_velocity)),
-            );
+            ))
         }
-        None => commander.command(Mode::CoarseLeveling, 0, None),
+        None => {
+            commander.command(Mode::CoarseLeveling, 0, None);
+            None
+        }
     }
 }
 
@@ -159,7 +184,11 @@ fn open_writer(plan: &LaunchPlan) -> Result<SolutionWriter, RunFailure> {
 }
 
 /// The run's result once the summary is out.
-fn outcome(sup: &Supervisor, interrupted: bool) -> Result<(), RunFailure> {
+fn outcome(
+    sup: &Supervisor,
+    interrupted: bool,
+    summary: &serde_json::Value,
+) -> Result<(), RunFailure> {
     if let Some(e) = &sup.write_error {
         return Err(RunFailure::Fault(format!("cannot write the outputs: {e}")));
     }
@@ -176,6 +205,13 @@ fn outcome(sup: &Supervisor, interrupted: bool) -> Result<(), RunFailure> {
             "the driver stopped on bad input ({}); the samples before the error were processed",
             d.last_exit.clone().unwrap_or_default()
         )));
+    }
+    let lost = summary["samples"]["lost"].as_u64().unwrap_or(0);
+    if lost > 0 {
+        return Err(RunFailure::Lost {
+            lost,
+            read: summary["samples"]["read"].as_u64().unwrap_or(0),
+        });
     }
     Ok(())
 }

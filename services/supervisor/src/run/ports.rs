@@ -4,7 +4,8 @@ use std::time::{Duration, Instant};
 
 use ins_messages::StageId;
 use ins_messages::topics::{
-    AlignmentTopic, HealthTopic, HeartbeatTopic, ModeCommandTopic, NavigationTopic, TruthTopic,
+    AlignmentTopic, CheckpointTopic, HealthTopic, HeartbeatTopic, ModeCommandTopic,
+    NavigationTopic, TruthTopic,
 };
 use ins_runtime::{Domain, Input, Output, Stage, StageOptions, Wakeable};
 
@@ -31,6 +32,8 @@ pub struct Ports {
     pub heartbeats: Input<HeartbeatTopic>,
     /// `health/status`.
     pub health: Input<HealthTopic>,
+    /// `supervisor/checkpoint`.
+    pub checkpoints: Input<CheckpointTopic>,
 }
 
 impl Ports {
@@ -42,20 +45,25 @@ impl Ports {
         options.lossless_give_up = Duration::from_millis(plan.runtime.lossless_give_up_ms);
         let setup = |e: ins_runtime::SetupError| RunFailure::Setup(e.to_string());
         let stage = Stage::new(options).map_err(setup)?;
+        let alignment = stage.subscriber::<AlignmentTopic>().map_err(setup)?;
+        // A restarted alignment repeats its last checkpoint report, to be answered again.
+        alignment.deliver_duplicates(true);
         Ok(Ports {
             mode: stage.publisher::<ModeCommandTopic>().map_err(setup)?,
-            alignment: stage.subscriber::<AlignmentTopic>().map_err(setup)?,
+            alignment,
             navigation: stage.subscriber::<NavigationTopic>().map_err(setup)?,
             truth: stage.subscriber::<TruthTopic>().map_err(setup)?,
             heartbeats: stage.subscriber::<HeartbeatTopic>().map_err(setup)?,
             health: stage.subscriber::<HealthTopic>().map_err(setup)?,
+            checkpoints: stage.subscriber::<CheckpointTopic>().map_err(setup)?,
             stage,
         })
     }
 
     /// The inputs the wait loop sleeps on.
-    pub fn wakeables(&self) -> [&dyn Wakeable; 5] {
+    pub fn wakeables(&self) -> [&dyn Wakeable; 6] {
         [
+            &self.checkpoints,
             &self.alignment,
             &self.navigation,
             &self.truth,
@@ -72,6 +80,7 @@ impl Ports {
         children: &mut Children,
         aligning: bool,
         simulated: bool,
+        stages: usize,
     ) -> Result<(), RunFailure> {
         let deadline = Instant::now() + CONNECT_LIMIT;
         let mut inputs: Vec<&dyn Connect> = Vec::new();
@@ -100,7 +109,29 @@ impl Ports {
                 }
             }
         }
-        Ok(())
+        // Every stage's checkpoint publisher is connected before any data flows.
+        while self.checkpoints.publisher_count() < stages {
+            if Instant::now() >= deadline {
+                return Err(RunFailure::Setup(format!(
+                    "only {} of {stages} stages publish checkpoints within 30 s",
+                    self.checkpoints.publisher_count()
+                )));
+            }
+            for ev in children.poll(false) {
+                if let ChildEvent::Exited { name, status, .. } = ev {
+                    return Err(RunFailure::Setup(format!(
+                        "stage {name} exited during start-up ({status})"
+                    )));
+                }
+            }
+            // Bounded polling at start-up only: publishers appearing raise no event here.
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        match self.checkpoints.connect(Duration::ZERO) {
+            Err(ins_runtime::ReceiveError::Interrupted) => Err(RunFailure::Interrupted),
+            Err(e) => Err(RunFailure::Setup(e.to_string())),
+            Ok(()) => Ok(()),
+        }
     }
 }
 

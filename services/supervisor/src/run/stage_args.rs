@@ -73,6 +73,10 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
             if let Some(s) = plan.speed {
                 a.extend(["--speed".into(), s.to_string()]);
             }
+            a.extend([
+                "--checkpoint-s".into(),
+                plan.mode_plan.checkpoint_s.to_string(),
+            ]);
             let mut ready: Vec<String> = active
                 .iter()
                 .filter(|s| **s != "driver")
