@@ -96,3 +96,22 @@ macro_rules! wire_type {
         }
     };
 }
+
+/// The bytes of a wire value (for the supervisor's state files; read back with
+/// [`from_bytes`] by a build with the same fingerprint).
+pub fn to_bytes<T: Layout + Copy>(value: &T) -> Vec<u8> {
+    // SAFETY: `Layout` is implemented only for the primitive numbers, arrays of them and the
+    // `#[repr(C)]` plain-data wire types of this crate (fields of those kinds, padding made
+    // explicit and zero), so every byte of the value is initialised.
+    unsafe { std::slice::from_raw_parts((value as *const T).cast::<u8>(), size_of::<T>()) }.to_vec()
+}
+
+/// A wire value from [`to_bytes`]; `None` when the length does not match.
+pub fn from_bytes<T: Layout + Copy>(bytes: &[u8]) -> Option<T> {
+    if bytes.len() != size_of::<T>() {
+        return None;
+    }
+    // SAFETY: the length matches; every bit pattern is a valid value of the numbers the wire
+    // types are made of, and `read_unaligned` does not need the slice to be aligned.
+    Some(unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<T>()) })
+}

@@ -116,3 +116,133 @@ pub fn remove_domain_files(domain: &Domain) -> std::io::Result<usize> {
     }
     Ok(n)
 }
+
+/// A domain found on this machine (its root folder or shared memory under the current root).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FoundDomain {
+    /// The domain.
+    pub domain: Domain,
+    /// Its files (shared memory and the root folder's).
+    pub files: Vec<PathBuf>,
+    /// Live nodes in it.
+    pub alive: usize,
+    /// Seconds since its newest file changed.
+    pub idle_s: f64,
+}
+
+/// The domain a shared-memory file belongs to: `ins_<domain>_<40 hex digits>_…`.
+pub fn domain_of_shm_name(name: &str) -> Option<Domain> {
+    let rest = name.strip_prefix("ins_")?;
+    let mut end = 0;
+    for part in rest.split('_') {
+        if part.len() == 40 && part.bytes().all(|b| b.is_ascii_hexdigit()) {
+            return Domain::new(rest.get(..end.max(1) - 1)?).ok();
+        }
+        end += part.len() + 1;
+    }
+    None
+}
+
+fn newest_change(files: &[PathBuf], dir: &std::path::Path) -> std::time::SystemTime {
+    let mut newest = std::time::UNIX_EPOCH;
+    let mtime = |p: &std::path::Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+    for f in files.iter().map(PathBuf::as_path).chain([dir]) {
+        if let Some(t) = mtime(f) {
+            newest = newest.max(t);
+        }
+    }
+    newest
+}
+
+/// Every domain with files under the current iceoryx2 root (`INS_IOX2_ROOT`) or in
+/// `/dev/shm`, with its live nodes.
+pub fn find_domains() -> Vec<FoundDomain> {
+    let mut names = std::collections::BTreeSet::new();
+    let base = Domain::root_base();
+    if let Ok(entries) = std::fs::read_dir(&base) {
+        for e in entries.flatten() {
+            let n = e.file_name().to_string_lossy().into_owned();
+            if let Some(d) = n.strip_prefix("ins_").and_then(|d| Domain::new(d).ok()) {
+                names.insert(d.as_str().to_string());
+            }
+        }
+    }
+    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+        for e in entries.flatten() {
+            if let Some(d) = domain_of_shm_name(&e.file_name().to_string_lossy()) {
+                names.insert(d.as_str().to_string());
+            }
+        }
+    }
+    let now = std::time::SystemTime::now();
+    names
+        .into_iter()
+        .filter_map(|n| Domain::new(&n).ok())
+        .map(|domain| {
+            let files = leftover_files(&domain)
+                .into_iter()
+                .filter(|f| {
+                    // A file of a longer domain name starting the same way is not ours.
+                    !f.starts_with("/dev/shm")
+                        || f.file_name()
+                            .and_then(|n| domain_of_shm_name(&n.to_string_lossy()))
+                            .as_ref()
+                            == Some(&domain)
+                })
+                .collect::<Vec<_>>();
+            let idle_s = now
+                .duration_since(newest_change(&files, &domain.root_dir()))
+                .map(|d| d.as_secs_f64())
+                .unwrap_or(0.0);
+            let alive = alive_nodes(&domain).unwrap_or(1);
+            FoundDomain {
+                domain,
+                files,
+                alive,
+                idle_s,
+            }
+        })
+        .collect()
+}
+
+/// Removes what dead runs left: every domain without a live process whose files have not
+/// changed for `min_idle` (so a run that is just creating its domain is left alone). Returns
+/// the domains removed and their file counts; `dry_run` only lists them.
+pub fn sweep_dead_domains(min_idle: std::time::Duration, dry_run: bool) -> Vec<(Domain, usize)> {
+    let mut removed = Vec::new();
+    for found in find_domains() {
+        if found.alive > 0 || found.idle_s < min_idle.as_secs_f64() {
+            continue;
+        }
+        if !dry_run {
+            let _ = cleanup_dead_nodes(&found.domain);
+            if let Err(e) = remove_domain_files(&found.domain) {
+                tracing::warn!(domain = %found.domain, "removing the files of a dead run: {e}");
+                continue;
+            }
+        }
+        removed.push((found.domain, found.files.len()));
+    }
+    removed
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_domain_of_a_shared_memory_name() {
+        let hash = "9204dd183d1c4d8e1ff592a30766ffa6765aa8b5";
+        let name = |d: &str| format!("ins_{d}_{hash}_node.0_10_0.global_mgmt");
+        assert_eq!(
+            domain_of_shm_name(&name("run42")).unwrap().as_str(),
+            "run42"
+        );
+        assert_eq!(
+            domain_of_shm_name(&name("t12_3_history")).unwrap().as_str(),
+            "t12_3_history"
+        );
+        assert_eq!(domain_of_shm_name("ins_x_notahash_y"), None);
+        assert_eq!(domain_of_shm_name("other_run42"), None);
+    }
+}

@@ -80,8 +80,12 @@ impl Domain {
 
     /// Directory holding this domain's iceoryx2 node and service files.
     pub fn root_dir(&self) -> PathBuf {
-        let base = std::env::var(ROOT_ENV).unwrap_or_else(|_| DEFAULT_ROOT.to_string());
-        PathBuf::from(base).join(format!("ins_{}", self.0))
+        Self::root_base().join(format!("ins_{}", self.0))
+    }
+
+    /// The folder holding every domain's root folder ([`ROOT_ENV`] or [`DEFAULT_ROOT`]).
+    pub fn root_base() -> PathBuf {
+        PathBuf::from(std::env::var(ROOT_ENV).unwrap_or_else(|_| DEFAULT_ROOT.to_string()))
     }
 
     /// The iceoryx2 configuration of this domain.

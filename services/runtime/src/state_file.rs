@@ -230,8 +230,8 @@ struct DiskCheckpoint {
     bytes: Vec<u8>,
 }
 
-/// Writes a checkpoint to `path` (see [`write`]).
-pub fn write_checkpoint(path: &Path, cp: &Checkpoint) -> Result<(), StateFileError> {
+/// A checkpoint as bytes (what [`write_checkpoint`] stores), to keep several in one file.
+pub fn checkpoint_to_bytes(cp: &Checkpoint) -> Vec<u8> {
     let disk = DiskCheckpoint {
         stage: cp.header.stage,
         instance: cp.instance_name().to_string(),
@@ -240,19 +240,30 @@ pub fn write_checkpoint(path: &Path, cp: &Checkpoint) -> Result<(), StateFileErr
         sensor_time_ns: cp.header.sensor_time_ns,
         bytes: cp.bytes().to_vec(),
     };
-    let payload = crate::checkpoint::to_bytes(&disk).map_err(|e| StateFileError::Decode {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    })?;
-    write(path, Kind::Checkpoint, Checkpoint::FINGERPRINT, &payload)
+    crate::checkpoint::to_bytes(&disk).unwrap_or_default()
+}
+
+/// Writes a checkpoint to `path` (see [`write`]).
+pub fn write_checkpoint(path: &Path, cp: &Checkpoint) -> Result<(), StateFileError> {
+    write(
+        path,
+        Kind::Checkpoint,
+        Checkpoint::FINGERPRINT,
+        &checkpoint_to_bytes(cp),
+    )
 }
 
 /// Reads a checkpoint written by [`write_checkpoint`].
 pub fn read_checkpoint(path: &Path) -> Result<Checkpoint, StateFileError> {
     let payload = read(path, Kind::Checkpoint, Checkpoint::FINGERPRINT)?;
+    checkpoint_from_bytes(&payload, path)
+}
+
+/// A checkpoint from [`checkpoint_to_bytes`]; `path` names where it came from.
+pub fn checkpoint_from_bytes(payload: &[u8], path: &Path) -> Result<Checkpoint, StateFileError> {
     let origin = path.display().to_string();
     let disk: DiskCheckpoint =
-        crate::checkpoint::from_bytes(&payload, &origin).map_err(|e| StateFileError::Decode {
+        crate::checkpoint::from_bytes(payload, &origin).map_err(|e| StateFileError::Decode {
             path: path.to_path_buf(),
             reason: e.to_string(),
         })?;

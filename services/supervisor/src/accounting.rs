@@ -4,7 +4,7 @@
 //! sample carries, so a restarted stage cannot hide a gap (`IOX2-NOTES.md`, 14).
 
 /// The continuity of the reflected samples.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Accounting {
     next: u64,
     reflected: u64,

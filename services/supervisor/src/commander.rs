@@ -77,6 +77,16 @@ impl<'a> Commander<'a> {
         }
     }
 
+    /// The number of the last command published.
+    pub fn last_id(&self) -> u64 {
+        self.last_id
+    }
+
+    /// Continues the numbering of a resumed run.
+    pub fn set_last_id(&mut self, id: u64) {
+        self.last_id = id;
+    }
+
     /// Hands the command in force to subscribers that joined since the last command.
     pub fn update_connections(&self) {
         self.out.update_connections();

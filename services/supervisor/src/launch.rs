@@ -322,7 +322,13 @@ pub struct LaunchPlan {
 /// Reads a launch file (or the built-in default with `path = None`), applies `--set`
 /// overrides, and checks it.
 pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<LaunchPlan, ConfigError> {
-    let (origin, text, base) = match path {
+    let (origin, text, base) = read(path)?;
+    load_text(&origin, &text, &base, overrides)
+}
+
+/// A launch file's name (for messages), text and folder (`None`: the built-in one).
+pub fn read(path: Option<&Path>) -> Result<(String, String, PathBuf), ConfigError> {
+    Ok(match path {
         Some(p) => {
             let text = std::fs::read_to_string(p).map_err(|e| ConfigError {
                 file: p.display().to_string(),
@@ -338,10 +344,20 @@ pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<LaunchPlan, Con
             DEFAULT_LAUNCH.to_string(),
             std::env::current_dir().unwrap_or_default(),
         ),
-    };
-    let text = apply_overrides(&text, &origin, overrides)?;
-    let raw: RawLaunch = parse_toml(&text, &origin)?;
-    validate(raw, &origin, &base)
+    })
+}
+
+/// Loads a launch plan from its text, with overrides; `origin` names it, relative paths are
+/// resolved against `base`.
+pub fn load_text(
+    origin: &str,
+    text: &str,
+    base: &Path,
+    overrides: &[String],
+) -> Result<LaunchPlan, ConfigError> {
+    let text = apply_overrides(text, origin, overrides)?;
+    let raw: RawLaunch = parse_toml(&text, origin)?;
+    validate(raw, origin, base)
 }
 
 /// Applies `KEY=VALUE` overrides (dotted keys; the value is TOML, or a bare string) to the

@@ -44,6 +44,13 @@ enum Command {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
     },
+    /// Remove what dead runs left behind: the shared memory and iceoryx2 folders of every
+    /// domain without a live process (a live run's are never touched).
+    Clean {
+        /// Only list what would be removed.
+        #[arg(long)]
+        dry_run: bool,
+    },
     /// Multi-position calibration (lecture 22): estimate accelerometer bias, scale factor and
     /// misalignment and the gyro biases from static recordings, and write the calibration file.
     #[command(after_help = commands::calibrate::EXAMPLE)]
@@ -76,7 +83,20 @@ pub const EXIT_LOST: u8 = 3;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if !matches!(cli.command, Command::Clean { .. }) {
+        // What killed runs left behind goes with the next command (a domain idle for 2 s
+        // without a live process: one just being created is left alone).
+        for (domain, files) in
+            ins_runtime::cleanup::sweep_dead_domains(std::time::Duration::from_secs(2), false)
+        {
+            tracing::info!("removed {files} file(s) of the dead domain {domain}");
+        }
+    }
     let result: Result<(), Failure> = match cli.command {
+        Command::Clean { dry_run } => {
+            commands::clean(dry_run);
+            Ok(())
+        }
         Command::Run(args) => commands::run::run(args),
         Command::Check { launch, set } => {
             commands::run::check(&launch, &set).map_err(Failure::from)

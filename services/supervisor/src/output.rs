@@ -64,6 +64,54 @@ pub struct SolutionWriter {
     last: Option<Row>,
     last_written: Option<u64>,
     rows: u64,
+    bytes: u64,
+}
+
+/// A row as the supervisor's state file keeps it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RowState {
+    imu_seq: u64,
+    t_ns: i64,
+    lat_deg: f64,
+    lon_deg: f64,
+    h_m: f64,
+    vel: [f64; 3],
+    rpy_deg: [f64; 3],
+    mode: String,
+}
+
+/// Where the writer stands: what a resumed run continues from.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct WriterState {
+    next_row_ns: Option<i64>,
+    last: Option<RowState>,
+    last_written: Option<u64>,
+    rows: u64,
+    /// Bytes of `solution.csv` written (header included).
+    pub bytes: u64,
+}
+
+impl WriterState {
+    /// Rows written.
+    pub fn rows(&self) -> u64 {
+        self.rows
+    }
+}
+
+/// The `&'static` name of a mode name read back.
+fn mode_name(name: &str) -> &'static str {
+    [
+        Mode::Idle,
+        Mode::CoarseLeveling,
+        Mode::FineLeveling,
+        Mode::Gyrocompassing,
+        Mode::Navigate,
+        Mode::Fault,
+    ]
+    .into_iter()
+    .map(Mode::name)
+    .find(|n| *n == name)
+    .unwrap_or("idle")
 }
 
 impl SolutionWriter {
@@ -83,7 +131,78 @@ impl SolutionWriter {
             last: None,
             last_written: None,
             rows: 0,
+            bytes: SOLUTION_HEADER.len() as u64 + 1,
         })
+    }
+
+    /// Continues a file from a saved state: the file is cut to the bytes the state covers
+    /// (a killed run may have written more) and appended to.
+    pub fn resume(path: Option<&Path>, state: &WriterState) -> std::io::Result<Self> {
+        let out = match path {
+            Some(p) => {
+                let f = std::fs::OpenOptions::new().write(true).open(p)?;
+                let len = f.metadata()?.len();
+                if len < state.bytes {
+                    return Err(std::io::Error::other(format!(
+                        "{} has {len} bytes, fewer than the {} the saved state covers",
+                        p.display(),
+                        state.bytes
+                    )));
+                }
+                f.set_len(state.bytes)?;
+                let mut w = BufWriter::new(f);
+                use std::io::Seek;
+                w.seek(std::io::SeekFrom::End(0))?;
+                Some(w)
+            }
+            None => None,
+        };
+        Ok(SolutionWriter {
+            out,
+            next_row_ns: state.next_row_ns,
+            last: state.last.as_ref().map(|r| Row {
+                imu_seq: r.imu_seq,
+                t_ns: r.t_ns,
+                lat_deg: r.lat_deg,
+                lon_deg: r.lon_deg,
+                h_m: r.h_m,
+                vel: r.vel,
+                rpy_deg: r.rpy_deg,
+                mode: mode_name(&r.mode),
+            }),
+            last_written: state.last_written,
+            rows: state.rows,
+            bytes: state.bytes,
+        })
+    }
+
+    /// Where the writer stands now.
+    pub fn state(&self) -> WriterState {
+        WriterState {
+            next_row_ns: self.next_row_ns,
+            last: self.last.map(|r| RowState {
+                imu_seq: r.imu_seq,
+                t_ns: r.t_ns,
+                lat_deg: r.lat_deg,
+                lon_deg: r.lon_deg,
+                h_m: r.h_m,
+                vel: r.vel,
+                rpy_deg: r.rpy_deg,
+                mode: r.mode.to_string(),
+            }),
+            last_written: self.last_written,
+            rows: self.rows,
+            bytes: self.bytes,
+        }
+    }
+
+    /// Writes what is buffered and makes it durable (before a state that counts on it).
+    pub fn sync(&mut self) -> std::io::Result<()> {
+        if let Some(w) = &mut self.out {
+            w.flush()?;
+            w.get_ref().sync_data()?;
+        }
+        Ok(())
     }
 
     /// Offers the row of one sample; it is written when its time reaches the next grid point.
@@ -110,9 +229,11 @@ impl SolutionWriter {
     }
 
     fn write(&mut self, row: &Row) -> std::io::Result<()> {
+        let line = row.format();
         if let Some(w) = &mut self.out {
-            writeln!(w, "{}", row.format())?;
+            writeln!(w, "{line}")?;
         }
+        self.bytes += line.len() as u64 + 1;
         self.last_written = Some(row.imu_seq);
         self.rows += 1;
         Ok(())

@@ -98,11 +98,6 @@ impl Supervised {
             .join(" ")
     }
 
-    /// Starts the process.
-    pub fn start(&mut self) -> std::io::Result<u32> {
-        self.start_with(&[])
-    }
-
     /// Starts the process with `extra` arguments after its own (a restart's `--restore`).
     pub fn start_with(&mut self, extra: &[String]) -> std::io::Result<u32> {
         let mut cmd = Command::new(&self.exe);
@@ -274,15 +269,16 @@ pub struct Children {
 }
 
 impl Children {
-    /// Starts `exe args` for each stage, in order; on a failure the ones started are shut down
+    /// Starts `exe args first` for each stage, in order (`first`: arguments of this first start
+    /// only, e.g. a resumed run's `--restore`); on a failure the ones started are shut down
     /// and the error names the stage and its command line.
-    pub fn start(stages: Vec<(StagePlan, Vec<String>)>) -> Result<Children, String> {
+    pub fn start(stages: Vec<(StagePlan, Vec<String>, Vec<String>)>) -> Result<Children, String> {
         let mut children = Children { list: Vec::new() };
-        for (plan, args) in stages {
+        for (plan, args, first) in stages {
             let name = plan.name.clone();
             let mut c = Supervised::new(plan, args);
-            tracing::debug!(stage = %name, "starting {}", c.command_line());
-            if let Err(e) = c.start() {
+            tracing::debug!(stage = %name, "starting {} {}", c.command_line(), first.join(" "));
+            if let Err(e) = c.start_with(&first) {
                 let line = c.command_line();
                 children.shutdown(Duration::from_secs(2));
                 return Err(format!("cannot start stage {name} ({line}): {e}"));

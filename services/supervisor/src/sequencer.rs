@@ -31,6 +31,15 @@ pub struct Decision {
     pub transition: Option<Transition>,
 }
 
+/// A sequencer's state as the supervisor's state file keeps it (modes as their wire values).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SequencerState {
+    mode: u32,
+    motion_restarts: u32,
+    timeouts: Vec<u32>,
+    transitions: Vec<(u64, f64, u32, u32, String)>,
+}
+
 /// Decides the transitions.
 #[derive(Debug, Clone)]
 pub struct Sequencer {
@@ -59,6 +68,50 @@ impl Sequencer {
     /// The mode in force.
     pub fn mode(&self) -> Mode {
         self.mode
+    }
+
+    /// The sequencer's state, for the supervisor's state file.
+    pub fn state(&self) -> SequencerState {
+        SequencerState {
+            mode: self.mode as u32,
+            motion_restarts: self.motion_restarts,
+            timeouts: self.timeouts.iter().map(|m| *m as u32).collect(),
+            transitions: self
+                .transitions
+                .iter()
+                .map(|t| {
+                    (
+                        t.imu_seq,
+                        t.t_s,
+                        t.from as u32,
+                        t.to as u32,
+                        t.reason.clone(),
+                    )
+                })
+                .collect(),
+        }
+    }
+
+    /// Resumes a saved state under `plan`.
+    pub fn resume(plan: ModePlan, s: &SequencerState) -> Self {
+        let mode = |v: u32| Mode::from_wire(v).unwrap_or(Mode::Idle);
+        Sequencer {
+            plan,
+            mode: mode(s.mode),
+            motion_restarts: s.motion_restarts,
+            timeouts: s.timeouts.iter().map(|v| mode(*v)).collect(),
+            transitions: s
+                .transitions
+                .iter()
+                .map(|(imu_seq, t_s, from, to, reason)| Transition {
+                    imu_seq: *imu_seq,
+                    t_s: *t_s,
+                    from: mode(*from),
+                    to: mode(*to),
+                    reason: reason.clone(),
+                })
+                .collect(),
+        }
     }
 
     fn limits(&self, mode: Mode) -> Option<PhaseLimits> {

@@ -42,6 +42,12 @@ impl TruthKeeper {
         }
     }
 
+    /// Continues with a resumed run's truth at the start and last truth.
+    pub fn resume(&mut self, at_start: Option<TruthSample>, last: Option<TruthSample>) {
+        self.at_start = at_start;
+        self.last = last;
+    }
+
     /// The truth at the navigation's start, once found.
     pub fn at_start(&self) -> Option<&TruthSample> {
         self.at_start.as_ref()

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use clap::{Args, ValueEnum};
 
 use crate::launch;
-use crate::run::{RunOptions, prepare_output};
+use crate::run::{RunOptions, StoredRun, prepare_output, read_plan, read_resume};
 
 /// Examples shown after `ins run --help`.
 pub const EXAMPLES: &str = "\
@@ -49,6 +49,11 @@ impl ImuFormat {
 pub struct RunArgs {
     /// Launch file (default: the built-in launch/default.toml).
     pub launch: Option<PathBuf>,
+    /// Continue the run in DIR whose supervisor was killed (SIGKILL, power loss), with the plan
+    /// and options that run stored in DIR/state/, from its last persisted checkpoint; the
+    /// rows go on in DIR/solution.csv.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["launch", "imu", "lat", "lon", "height", "initial_attitude", "baro", "realtime", "out", "set"])]
+    pub resume: Option<PathBuf>,
     /// Replay this IMU file instead of the launch file's source.
     #[arg(long)]
     pub imu: Option<PathBuf>,
@@ -121,6 +126,9 @@ fn absolute(p: &Path) -> String {
 /// Runs `ins run`.
 pub fn run(args: RunArgs) -> Result<(), crate::Failure> {
     ins_runtime::logging::init_logging(ins_runtime::logging::LogFormat::Human, "warn");
+    if let Some(dir) = &args.resume {
+        return resume(dir);
+    }
     let mut set = Vec::new();
     if let Some(imu) = &args.imu {
         if !imu.is_file() {
@@ -184,24 +192,74 @@ pub fn run(args: RunArgs) -> Result<(), crate::Failure> {
         set.push(format!("output.dir={}", absolute(o)));
     }
     set.extend(args.set.iter().cloned());
+    let initial_attitude = args
+        .initial_attitude
+        .as_deref()
+        .map(|s| triple(s, "--initial-attitude"))
+        .transpose()?;
+    let initial_velocity = args
+        .initial_velocity
+        .as_deref()
+        .map(|s| triple(s, "--initial-velocity"))
+        .transpose()?
+        .unwrap_or([0.0; 3]);
+    let (origin, text, base) = launch::read(args.launch.as_deref()).map_err(|e| e.to_string())?;
+    let plan = launch::load_text(&origin, &text, &base, &set).map_err(|e| e.to_string())?;
     let opts = RunOptions {
-        initial_attitude: args
-            .initial_attitude
-            .as_deref()
-            .map(|s| triple(s, "--initial-attitude"))
-            .transpose()?,
-        initial_velocity: args
-            .initial_velocity
-            .as_deref()
-            .map(|s| triple(s, "--initial-velocity"))
-            .transpose()?
-            .unwrap_or([0.0; 3]),
+        initial_attitude,
+        initial_velocity,
+        stored: Some(StoredRun {
+            origin,
+            text,
+            base,
+            set,
+            initial_attitude,
+            initial_velocity,
+        }),
+        resume: None,
     };
-    let plan = launch::load(args.launch.as_deref(), &set).map_err(|e| e.to_string())?;
+    start(&plan, &opts)
+}
+
+/// Runs `ins run --resume DIR`: the plan and options stored in `DIR/state/`, from its last
+/// persisted cut.
+fn resume(dir: &Path) -> Result<(), crate::Failure> {
+    let state_dir = dir.join("state");
+    if !state_dir.is_dir() {
+        return Err(format!(
+            "--resume {}: no state/ folder there (was the run started with --out {}?)",
+            dir.display(),
+            dir.display()
+        )
+        .into());
+    }
+    let stored = read_plan(&state_dir).map_err(|e| e.to_string())?;
+    let state = read_resume(&state_dir).map_err(|e| e.to_string())?;
+    if state.complete {
+        return Err(format!(
+            "--resume {}: the run there completed; nothing to resume",
+            dir.display()
+        )
+        .into());
+    }
+    let mut set = stored.set.clone();
+    set.push(format!("output.dir={}", absolute(dir)));
+    let plan = launch::load_text(&stored.origin, &stored.text, &stored.base, &set)
+        .map_err(|e| e.to_string())?;
+    let opts = RunOptions {
+        initial_attitude: stored.initial_attitude,
+        initial_velocity: stored.initial_velocity,
+        stored: None,
+        resume: Some(state),
+    };
+    start(&plan, &opts)
+}
+
+fn start(plan: &crate::launch::LaunchPlan, opts: &RunOptions) -> Result<(), crate::Failure> {
     if let Some(dir) = &plan.output_dir {
         prepare_output(dir).map_err(|e| e.to_string())?;
     }
-    crate::run::run(&plan, &opts).map(|_| ()).map_err(|e| {
+    crate::run::run(plan, opts).map(|_| ()).map_err(|e| {
         let status = match e {
             crate::run::RunFailure::Lost { .. } => crate::EXIT_LOST,
             _ => 1,

@@ -6,11 +6,12 @@ use std::io::IsTerminal;
 use std::time::{Duration, Instant};
 
 use ins_messages::{
-    ALIGN_CHECKPOINT, AlignmentState, HEADER_STREAM_ERROR, HealthStatus, Heartbeat, Mode,
-    ModeCommand, NavSolution, StageState,
+    ALIGN_CHECKPOINT, AlignmentState, HEADER_CUT, HEADER_STREAM_ERROR, HealthStatus, Heartbeat,
+    Mode, ModeCommand, NavSolution, StageState,
 };
 use ins_runtime::Flow;
 
+use super::persist::{CutStore, Pod, Snapshot};
 use super::ports::Ports;
 use crate::accounting::Accounting;
 use crate::checkpoints::CheckpointKeeper;
@@ -50,7 +51,7 @@ struct AlignmentProgress {
 }
 
 /// Counts of a stage's incarnations that ended without handing them on in a checkpoint.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Carried {
     /// Samples not delivered to it.
     pub lost_hop: u64,
@@ -87,6 +88,12 @@ pub struct Supervisor<'a> {
     watch: HeartbeatWatch,
     health: HealthReactions,
     keeper: CheckpointKeeper,
+    /// The persisted cuts (with an output folder).
+    cuts: Option<CutStore>,
+    /// Whether the run aligns (else it navigates from sample 0).
+    plan_aligns: bool,
+    /// The last command published, the mode in force.
+    last_command: Option<ModeCommand>,
     janitor: Option<Janitor>,
     accounting: Accounting,
     /// Successors started, by stage: pid, when; their predecessor's node is cleaned once they
@@ -122,6 +129,7 @@ impl<'a> Supervisor<'a> {
         navigate: Option<ModeCommand>,
     ) -> Self {
         let aligning = navigate.is_none();
+        let last_command = navigate;
         let now = Instant::now();
         let active: Vec<String> = children.iter().map(|c| c.plan.name.clone()).collect();
         Supervisor {
@@ -143,7 +151,13 @@ impl<'a> Supervisor<'a> {
             truth: TruthKeeper::default(),
             watch: HeartbeatWatch::new(Duration::from_millis(plan.runtime.stale_after_ms)),
             health: HealthReactions::default(),
+            cuts: plan
+                .output_dir
+                .as_ref()
+                .map(|_| CutStore::new(keeper.dir())),
             keeper,
+            plan_aligns: aligning,
+            last_command,
             janitor: Some(Janitor::start(domain)),
             accounting: Accounting::default(),
             successors: BTreeMap::new(),
@@ -167,15 +181,22 @@ impl<'a> Supervisor<'a> {
         // so the newest one is kept before anything depends on it.
         while let Some(cp) = ports.checkpoints.receive()? {
             self.keeper.on_checkpoint(&cp);
+            if let Some(c) = self.cuts.as_mut() {
+                c.on_checkpoint(&cp);
+            }
         }
         let mut got_data = false;
         while let Some(r) = ports.alignment.receive()? {
             got_data = true;
-            self.on_alignment(r);
+            if self.on_alignment(r) {
+                self.take_snapshot(ports, r.header.imu_seq + 1);
+            }
         }
         while let Some(n) = ports.navigation.receive()? {
             got_data = true;
-            self.on_navigation(n);
+            if self.on_navigation(n) {
+                self.take_snapshot(ports, n.header.imu_seq + 1);
+            }
         }
         while let Some(t) = ports.truth.receive()? {
             self.truth.on_truth(t);
@@ -199,11 +220,141 @@ impl<'a> Supervisor<'a> {
             }
         }
         self.show_progress();
+        self.persist();
         Ok(self.decide_end(got_data))
     }
 
+    /// Persists the newest complete cut, about once a second (with an output folder).
+    fn persist(&mut self) {
+        let Some(cuts) = self.cuts.as_mut() else {
+            return;
+        };
+        let aligning = self.plan_aligns;
+        let nav_start = self.navigation.start;
+        let stages: Vec<String> = self.children.iter().map(|c| c.plan.name.clone()).collect();
+        let active = |next: u64| -> Vec<String> {
+            stages
+                .iter()
+                .filter(|s| match s.as_str() {
+                    "alignment" => aligning,
+                    "attitude" | "navigation" => nav_start.is_some_and(|st| next > st),
+                    _ => true,
+                })
+                .cloned()
+                .collect()
+        };
+        let writer = &mut self.writer;
+        if let Err(e) = cuts.maybe_persist(active, || writer.sync()) {
+            self.write_error.get_or_insert(format!("state/: {e}"));
+        }
+    }
+
+    /// The supervisor's state after the row of cut sample `next_seq − 1`.
+    fn take_snapshot(&mut self, ports: &Ports, next_seq: u64) {
+        if self.cuts.is_none() {
+            return;
+        }
+        let snap = Snapshot {
+            next_seq,
+            writer: self.writer.state(),
+            sequencer: self.sequencer.state(),
+            last_checkpoint: self.alignment.last_checkpoint.as_ref().map(Pod::of),
+            navigate_report: self.alignment.navigate_report.as_ref().map(Pod::of),
+            alignment_done: self.alignment.done,
+            alignment_last_seq: self.alignment.last_seq,
+            answers: self
+                .alignment
+                .answers
+                .iter()
+                .map(|(k, c)| (*k, Pod::of(c)))
+                .collect(),
+            nav_start: self.navigation.start,
+            nav_command: self.navigation.command.as_ref().map(Pod::of),
+            nav_first: self.navigation.first.as_ref().map(Pod::of),
+            nav_last: self.navigation.last.as_ref().map(Pod::of),
+            truth_at_start: self.truth.at_start().map(Pod::of),
+            truth_last: self.truth.last().map(Pod::of),
+            accounting: self.accounting.clone(),
+            carried: self.carried.iter().map(|(k, v)| (k.clone(), *v)).collect(),
+            last_command_id: self.commander.last_id(),
+            last_command: self.last_command.as_ref().map(Pod::of),
+            stream_error: self.stream_error,
+            positions: vec![
+                (
+                    ports.alignment.service_name().to_string(),
+                    ports.alignment.position(),
+                ),
+                (
+                    ports.navigation.service_name().to_string(),
+                    ports.navigation.position(),
+                ),
+                (
+                    ports.truth.service_name().to_string(),
+                    ports.truth.position(),
+                ),
+            ],
+        };
+        if let Some(c) = self.cuts.as_mut() {
+            c.on_snapshot(snap);
+        }
+    }
+
+    /// Continues from a persisted snapshot (`ins run --resume`): the state, the inputs'
+    /// positions, and the commands in force published again.
+    pub fn apply(&mut self, s: &Snapshot, ports: &Ports) {
+        self.sequencer = Sequencer::resume(self.plan.mode_plan.clone(), &s.sequencer);
+        self.alignment.last_checkpoint = s.last_checkpoint.as_ref().and_then(Pod::get);
+        self.alignment.navigate_report = s.navigate_report.as_ref().and_then(Pod::get);
+        self.alignment.done = s.alignment_done;
+        self.alignment.last_seq = s.alignment_last_seq;
+        self.alignment.answers = s
+            .answers
+            .iter()
+            .filter_map(|(k, p)| Some((*k, p.get()?)))
+            .collect();
+        self.navigation.start = s.nav_start;
+        self.navigation.command = s.nav_command.as_ref().and_then(Pod::get);
+        self.navigation.first = s.nav_first.as_ref().and_then(Pod::get);
+        self.navigation.last = s.nav_last.as_ref().and_then(Pod::get);
+        self.truth.resume(
+            s.truth_at_start.as_ref().and_then(Pod::get),
+            s.truth_last.as_ref().and_then(Pod::get),
+        );
+        self.accounting = s.accounting.clone();
+        self.carried = s.carried.iter().cloned().collect();
+        self.commander.set_last_id(s.last_command_id);
+        self.stream_error = s.stream_error;
+        for (name, pos) in &s.positions {
+            if name == ports.alignment.service_name() {
+                ports.alignment.set_position(*pos);
+            } else if name == ports.navigation.service_name() {
+                ports.navigation.set_position(*pos);
+            } else if name == ports.truth.service_name() {
+                ports.truth.set_position(*pos);
+            }
+        }
+        self.last_command = s.last_command.as_ref().and_then(Pod::get);
+        if let Some(cmd) = self.last_command {
+            self.commander.republish(&cmd);
+        }
+        if let Some(cmd) = self.navigation.command
+            && self.last_command.map(|c| c.command_id) != Some(cmd.command_id)
+        {
+            self.commander.republish(&cmd);
+        }
+    }
+
+    /// Marks the persisted state complete, once the run has ended without a fault.
+    pub fn mark_complete(&mut self) {
+        if let Some(c) = &self.cuts
+            && let Err(e) = c.complete()
+        {
+            self.write_error.get_or_insert(format!("state/: {e}"));
+        }
+    }
+
     /// Alignment reports: rows, and the mode sequence at checkpoints.
-    fn on_alignment(&mut self, r: AlignmentState) {
+    fn on_alignment(&mut self, r: AlignmentState) -> bool {
         if self
             .alignment
             .last_seq
@@ -215,7 +366,7 @@ impl<'a> Supervisor<'a> {
             {
                 self.commander.republish(cmd);
             }
-            return;
+            return false;
         }
         self.alignment.last_seq = Some(r.header.imu_seq);
         if r.header.is_end_of_stream() {
@@ -224,19 +375,21 @@ impl<'a> Supervisor<'a> {
             self.stream_error |= r.header.flags & HEADER_STREAM_ERROR != 0;
             if self.navigation.start.is_none() && self.fault.is_none() {
                 // The data ended during the alignment: no navigation will come.
-                self.commander.command(Mode::Idle, r.header.imu_seq, None);
+                let cmd = self.commander.command(Mode::Idle, r.header.imu_seq, None);
+                self.last_command = Some(cmd);
             }
-            return;
+            return false;
         }
         if self.navigation.start.is_some() || self.fault.is_some() {
-            return;
+            return false;
         }
         self.accounting.reflect(r.header.imu_seq);
         if let Err(e) = self.writer.push(alignment_row(&r, self.plan.site)) {
             self.write_error = Some(e.to_string());
         }
+        let cut = r.header.flags & HEADER_CUT != 0;
         if r.flags & ALIGN_CHECKPOINT == 0 {
-            return;
+            return cut;
         }
         self.alignment.last_checkpoint = Some(r);
         let d = self.sequencer.on_checkpoint(&r);
@@ -263,6 +416,7 @@ impl<'a> Supervisor<'a> {
             m => self.commander.command(m, next, None),
         };
         self.alignment.answers.insert(r.header.imu_seq, answer);
+        self.last_command = Some(answer);
         if let Some(t) = d.transition {
             eprintln!(
                 "ins: t={:.1} s  {} -> {}: {}",
@@ -272,18 +426,19 @@ impl<'a> Supervisor<'a> {
                 t.reason
             );
         }
+        cut
     }
 
-    /// Navigation solutions: rows from the commanded start on.
-    fn on_navigation(&mut self, n: NavSolution) {
+    /// Navigation solutions: rows from the commanded start on; whether it was a cut sample.
+    fn on_navigation(&mut self, n: NavSolution) -> bool {
         if n.header.is_end_of_stream() {
             self.accounting.end_of_stream(n.header.imu_seq);
             self.navigation.done = true;
             self.stream_error |= n.header.flags & HEADER_STREAM_ERROR != 0;
-            return;
+            return false;
         }
         if self.navigation.start.is_none_or(|s| n.header.imu_seq < s) {
-            return;
+            return false;
         }
         self.accounting.reflect(n.header.imu_seq);
         self.navigation.first.get_or_insert(n);
@@ -291,6 +446,7 @@ impl<'a> Supervisor<'a> {
             self.write_error = Some(e.to_string());
         }
         self.navigation.last = Some(n);
+        n.header.flags & HEADER_CUT != 0
     }
 
     /// A stage past its start-up whose heartbeat stopped, or whose main thread has made no
@@ -367,7 +523,8 @@ impl<'a> Supervisor<'a> {
             match r {
                 Reaction::Fault { reason, from_seq } => {
                     self.fault = Some(reason);
-                    self.commander.command(Mode::Fault, from_seq, None);
+                    let cmd = self.commander.command(Mode::Fault, from_seq, None);
+                    self.last_command = Some(cmd);
                 }
                 Reaction::Kill(id) => {
                     if let Some(c) = self.children.get(id.name())
@@ -631,7 +788,7 @@ fn blocked_on(hb: &Heartbeat, watch: &HeartbeatWatch) -> String {
 }
 
 /// The consumers of each stage's outputs (the supervisor consumes every stage's checkpoints).
-fn consumers_of(plan: &LaunchPlan, active: &[String]) -> BTreeMap<String, Vec<String>> {
+pub(super) fn consumers_of(plan: &LaunchPlan, active: &[String]) -> BTreeMap<String, Vec<String>> {
     let has = |s: &str| active.iter().any(|a| a == s);
     let list = |names: &[&str]| -> Vec<String> {
         names

@@ -7,6 +7,7 @@
 //! summary.
 
 mod event_loop;
+mod persist;
 mod ports;
 mod stage_args;
 
@@ -25,6 +26,7 @@ use crate::process::Children;
 use crate::summary::{print_summary, summary_json};
 pub use event_loop::Carried;
 use event_loop::Supervisor;
+pub use persist::{ResumeState, StoredRun, read_plan, read_resume};
 use ports::Ports;
 pub use stage_args::stage_args;
 
@@ -35,6 +37,10 @@ pub struct RunOptions {
     pub initial_attitude: Option<[f64; 3]>,
     /// Initial velocity East, North, Up [m/s] with `initial_attitude`.
     pub initial_velocity: [f64; 3],
+    /// The plan and options as given, stored in `DIR/state/` for `--resume`.
+    pub stored: Option<StoredRun>,
+    /// Continue the persisted cut of a run whose supervisor was killed.
+    pub resume: Option<ResumeState>,
 }
 
 /// Why a run failed.
@@ -68,28 +74,48 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     let ports = Ports::open(plan, &domain)?;
     let aligning = opts.initial_attitude.is_none();
     let mut commander = Commander::new(&ports.mode, plan.site);
-    let navigate = first_command(&mut commander, opts);
-    let mut children = start_stages(plan, aligning)?;
+    let resume = resume_inputs(plan, opts)?;
+    let navigate = match &resume {
+        // The commands in force are published again from the snapshot.
+        Some(_) => navigate_command(&mut commander, opts, false),
+        None => navigate_command(&mut commander, opts, true),
+    };
+    let mut children = start_stages(plan, aligning, resume.as_ref().map(|r| &r.restore))?;
     let simulated = matches!(plan.source, SourcePlan::Sim { .. });
     let stages = children.iter().count();
     let opened = ports
         .connect(&mut children, aligning, simulated, stages)
-        .and_then(|()| open_writer(plan))
+        .and_then(|()| open_writer(plan, resume.as_ref().map(|r| &r.snapshot.writer)))
         .and_then(|w| {
-            CheckpointKeeper::new(plan.output_dir.as_deref())
-                .map(|k| (w, k))
-                .map_err(|e| RunFailure::Setup(format!("cannot create the state folder: {e}")))
+            let mut k = CheckpointKeeper::new(plan.output_dir.as_deref())
+                .map_err(|e| RunFailure::Setup(format!("cannot create the state folder: {e}")))?;
+            for cp in resume.iter().flat_map(|r| r.checkpoints.values()) {
+                k.on_checkpoint(cp);
+            }
+            if let (Some(stored), Some(_)) = (&opts.stored, &plan.output_dir) {
+                persist::write_plan(k.dir(), stored).map_err(RunFailure::Setup)?;
+            }
+            Ok((w, k))
         });
     let (writer, keeper) = match opened {
         Ok(x) => x,
         Err(e) => {
             children.shutdown(Duration::from_secs(2));
-            let _ = cleanup_dead_nodes(&domain);
+            drop(ports);
+            remove_domain(&domain);
             return Err(e);
         }
     };
     ports.stage.set_state(StageState::Ready);
     let mut sup = Supervisor::new(plan, &domain, commander, children, writer, keeper, navigate);
+    if let Some(r) = &resume {
+        sup.apply(&r.snapshot, &ports);
+        eprintln!(
+            "ins: resuming at sample {} ({} rows already in solution.csv)",
+            r.snapshot.next_seq,
+            r.snapshot.writer.rows()
+        );
+    }
     let end = ports
         .stage
         .run(&ports.wakeables(), |_wake| sup.step(&ports));
@@ -118,7 +144,29 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
             sup.mode().name()
         );
     }
-    outcome(&sup, interrupted, &summary).map(|()| summary)
+    let result = outcome(&sup, interrupted, &summary);
+    if result.is_ok() || matches!(result, Err(RunFailure::Lost { .. })) {
+        sup.mark_complete();
+    }
+    drop(sup);
+    drop(ports);
+    remove_domain(&domain);
+    result.map(|()| summary)
+}
+
+/// Removes the domain's files once no process of it is left (whoever makes a domain removes
+/// it: `IOX2-NOTES.md`, 15); a domain other processes still use is left to them.
+fn remove_domain(domain: &Domain) {
+    let _ = cleanup_dead_nodes(domain);
+    match ins_runtime::cleanup::alive_nodes(domain) {
+        Ok(0) => {
+            if let Err(e) = ins_runtime::cleanup::remove_domain_files(domain) {
+                tracing::warn!("removing the files of domain {domain}: {e}");
+            }
+        }
+        Ok(n) => tracing::info!("domain {domain} still has {n} live node(s): its files stay"),
+        Err(e) => tracing::warn!("{e}"),
+    }
 }
 
 /// The run's domain, after removing the dead nodes an earlier run killed with SIGKILL left
@@ -136,35 +184,93 @@ fn open_domain(plan: &LaunchPlan) -> Result<Domain, RunFailure> {
 }
 
 /// The first mode command: coarse leveling from sample 0, or Navigate from the given attitude
-/// and velocity when the alignment is skipped (returned).
-fn first_command(
+/// and velocity when the alignment is skipped (returned). With `publish` false (a resumed
+/// run) nothing is published: the commands in force come from the snapshot.
+fn navigate_command(
     commander: &mut Commander,
     opts: &RunOptions,
+    publish: bool,
 ) -> Option<ins_messages::ModeCommand> {
-    match opts.initial_attitude {
-        Some(att) => {
-            let q = ins_navmath::rotation::Euler::new(
-                att[0].to_radians(),
-                att[1].to_radians(),
-                att[2].to_radians(),
-            )
-            .to_quat();
-            Some(commander.command(
-                Mode::Navigate,
-                0,
-                Some(([q.w, q.i, q.j, q.k], opts.initial_velocity)),
-            ))
-        }
-        None => {
+    let initial = opts.initial_attitude.map(|att| {
+        let q = ins_navmath::rotation::Euler::new(
+            att[0].to_radians(),
+            att[1].to_radians(),
+            att[2].to_radians(),
+        )
+        .to_quat();
+        ([q.w, q.i, q.j, q.k], opts.initial_velocity)
+    });
+    match (initial, publish) {
+        (Some(init), true) => Some(commander.command(Mode::Navigate, 0, Some(init))),
+        (Some(init), false) => Some(crate::commander::mode_command(
+            1,
+            Mode::Navigate,
+            0,
+            (0.0, 0.0, 0.0),
+            Some(init),
+        )),
+        (None, true) => {
             commander.command(Mode::CoarseLeveling, 0, None);
             None
         }
+        (None, false) => None,
     }
+}
+
+/// What a resumed run starts from: the supervisor's snapshot, the stages' checkpoints, and
+/// the extra arguments of each stage's first start.
+struct ResumeInputs {
+    snapshot: persist::Snapshot,
+    checkpoints: std::collections::BTreeMap<String, ins_messages::Checkpoint>,
+    restore: std::collections::BTreeMap<String, Vec<String>>,
+}
+
+fn resume_inputs(plan: &LaunchPlan, opts: &RunOptions) -> Result<Option<ResumeInputs>, RunFailure> {
+    let Some(state) = &opts.resume else {
+        return Ok(None);
+    };
+    let dir = plan
+        .output_dir
+        .as_ref()
+        .ok_or_else(|| RunFailure::Setup("a resumed run needs its output folder".into()))?
+        .join("state");
+    let snapshot = state
+        .snapshot
+        .clone()
+        .ok_or_else(|| RunFailure::Setup("the state holds no cut to resume from".into()))?;
+    let checkpoints =
+        persist::cut_checkpoints(state, &dir).map_err(|e| RunFailure::Setup(e.to_string()))?;
+    let active: Vec<String> = STAGES
+        .iter()
+        .filter(|s| opts.initial_attitude.is_none() || **s != "alignment")
+        .map(|s| s.to_string())
+        .collect();
+    let consumers = event_loop::consumers_of(plan, &active);
+    let mut restore = std::collections::BTreeMap::new();
+    for (name, cp) in &checkpoints {
+        let path = dir.join(format!("{name}.restore"));
+        ins_runtime::state_file::write_checkpoint(&path, cp)
+            .map_err(|e| RunFailure::Setup(e.to_string()))?;
+        let mut extra = vec!["--restore".to_string(), path.display().to_string()];
+        if let Some(list) = consumers.get(name).filter(|l| !l.is_empty()) {
+            extra.extend(["--consumers".to_string(), list.join(",")]);
+        }
+        restore.insert(name.clone(), extra);
+    }
+    Ok(Some(ResumeInputs {
+        snapshot,
+        checkpoints,
+        restore,
+    }))
 }
 
 /// Starts the stages, consumers first (the alignment only when aligning); the driver waits
 /// until all of them report ready.
-fn start_stages(plan: &LaunchPlan, aligning: bool) -> Result<Children, RunFailure> {
+fn start_stages(
+    plan: &LaunchPlan,
+    aligning: bool,
+    restore: Option<&std::collections::BTreeMap<String, Vec<String>>>,
+) -> Result<Children, RunFailure> {
     let active: Vec<&str> = STAGES
         .iter()
         .copied()
@@ -172,15 +278,31 @@ fn start_stages(plan: &LaunchPlan, aligning: bool) -> Result<Children, RunFailur
         .collect();
     let stages = active
         .iter()
-        .map(|name| (plan.stages[*name].clone(), stage_args(plan, name, &active)))
+        .map(|name| {
+            let first = restore
+                .and_then(|r| r.get(*name))
+                .cloned()
+                .unwrap_or_default();
+            (
+                plan.stages[*name].clone(),
+                stage_args(plan, name, &active),
+                first,
+            )
+        })
         .collect();
     Children::start(stages).map_err(RunFailure::Setup)
 }
 
-fn open_writer(plan: &LaunchPlan) -> Result<SolutionWriter, RunFailure> {
+fn open_writer(
+    plan: &LaunchPlan,
+    resume: Option<&crate::output::WriterState>,
+) -> Result<SolutionWriter, RunFailure> {
     let path = plan.output_dir.as_ref().map(|d| d.join("solution.csv"));
-    SolutionWriter::create(path.as_deref())
-        .map_err(|e| RunFailure::Setup(format!("cannot write solution.csv: {e}")))
+    match resume {
+        Some(state) => SolutionWriter::resume(path.as_deref(), state),
+        None => SolutionWriter::create(path.as_deref()),
+    }
+    .map_err(|e| RunFailure::Setup(format!("cannot write solution.csv: {e}")))
 }
 
 /// The run's result once the summary is out.
