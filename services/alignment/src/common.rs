@@ -39,7 +39,7 @@ where
 }
 
 /// Sums of the coarse-leveling phase.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub(crate) struct CoarseSums {
     pub dv: Vector3<f64>,
     pub dtheta: Vector3<f64>,
@@ -60,7 +60,7 @@ impl CoarseSums {
 
 /// White-noise densities from first differences of the increments:
 /// var(Δx_k − Δx_{k−1}) = 2 σ²_Δx for white noise, and N = σ_Δx / √dt.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub(crate) struct NoiseEstimator {
     prev: Option<(Vector3<f64>, Vector3<f64>)>,
     sum_th: f64,
@@ -100,7 +100,7 @@ impl NoiseEstimator {
 }
 
 /// Heading once per block over the last minute, for the heading rate.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub(crate) struct HeadingHistory {
     items: VecDeque<(f64, f64)>,
 }
@@ -188,7 +188,7 @@ pub(crate) fn heading_limitation(lat: f64) -> Option<HeadingLimitation> {
 
 /// Σ and Σ² of the 1-s block horizontal rates in the computed frame and their count, during
 /// fine leveling (the rocking term of the analytic heading).
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub(crate) struct RateBlocks {
     sum: Vector2<f64>,
     sum2: Vector2<f64>,
@@ -221,7 +221,7 @@ impl RateBlocks {
 
 /// Estimator state saved at the last two block boundaries, for the roll-back when motion is
 /// detected, with the attitude corrections applied since each.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, serde::Serialize, serde::Deserialize)]
 pub(crate) struct Rollback<S> {
     snaps: [S; 2],
     applied: [Vector3<f64>; 2],

@@ -6,7 +6,7 @@ use nalgebra::Vector3;
 use crate::MotionReason;
 
 /// Thresholds of the "drives off" detector.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MotionThresholds {
     /// Angle between the 1-s mean specific force and the parked direction [rad] (default 1.5°:
     /// a horizontal acceleration of about 0.26 m/s²; rocking is a few hundredths of a degree).
@@ -31,7 +31,7 @@ impl Default for MotionThresholds {
 }
 
 /// 1-s block sums.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub(crate) struct Block {
     pub dv: Vector3<f64>,
     pub dtheta: Vector3<f64>,
@@ -49,7 +49,7 @@ impl Block {
 }
 
 /// Compares each block with the parked reference.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub(crate) struct Detector {
     /// Parked specific-force direction (unit, body) and magnitude, slowly following the
     /// vehicle's settling.

@@ -90,7 +90,7 @@ const NOISE_MIN_BLOCKS: f64 = 5.0;
 const BIAS_WANDER_S: f64 = 3600.0;
 
 /// Filter state saved at a block boundary, for the roll-back when motion is detected.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, serde::Serialize, serde::Deserialize)]
 struct Snapshot {
     p: Mat,
     v: Vector2<f64>,
@@ -100,7 +100,7 @@ struct Snapshot {
 }
 
 /// The Kalman-filter aligner (launch-file name `"kalman"`); see the module docs.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct KalmanAligner {
     site: Site,
     cfg: AlignmentConfig,
@@ -208,6 +208,11 @@ impl KalmanAligner {
     /// The site this aligner was built for.
     pub fn site(&self) -> &Site {
         &self.site
+    }
+
+    /// The configuration this aligner was built with.
+    pub fn config(&self) -> &AlignmentConfig {
+        &self.cfg
     }
 
     /// Current attitude estimate q_b^n.

@@ -29,13 +29,15 @@
 //! [`run_default_alignment`] sequences the phases on sample time with the default schedule;
 //! tests use it and the supervisor can use it as its reference.
 //!
-//! The `ins-alignment` process wraps this library: [`process`] (CLI, wiring) over
-//! [`sequencer`] (the checkpoint / command protocol as a plain state machine).
+//! The `ins-alignment` process wraps this library: [`process`] (CLI, wiring, checkpoints and
+//! restore) over [`logic`] (the stage's whole state as one serializable value, without IPC)
+//! over [`sequencer`] (the checkpoint / command protocol as a plain state machine).
 
 mod common;
 mod detector;
 
 mod kalman;
+pub mod logic;
 mod loops;
 pub mod process;
 pub mod sequencer;
@@ -57,7 +59,7 @@ pub const DEGRADED_LATITUDE: f64 = 80.0 * std::f64::consts::PI / 180.0;
 pub const REFUSED_LATITUDE: f64 = 88.0 * std::f64::consts::PI / 180.0;
 
 /// The alignment site (known position, zero velocity).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Site {
     /// Geodetic latitude [rad].
     pub latitude: f64,
@@ -79,7 +81,7 @@ impl Site {
 }
 
 /// Alignment phase (names as in `ALGORITHMS.md` and the `messages` `Mode`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Phase {
     /// Roll and pitch from the mean specific force.
     CoarseLeveling,
@@ -101,7 +103,7 @@ impl Phase {
 }
 
 /// Why motion beyond disturbance was declared.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum MotionReason {
     /// The 1-s mean specific force turned away from the reference direction [rad].
     SpecificForceDirection(f64),
@@ -148,7 +150,7 @@ impl fmt::Display for MotionReason {
 }
 
 /// Why the heading is degraded or refused.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum HeadingLimitation {
     /// |latitude| beyond [`DEGRADED_LATITUDE`]: the horizontal Earth rate U cos φ is small and
     /// the heading error δω_E/(U cos φ) large.
@@ -187,7 +189,7 @@ impl fmt::Display for HeadingLimitation {
 }
 
 /// The alignment state after one input sample.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AlignmentReport {
     /// Sensor time at the end of the sample [s].
     pub t: f64,
@@ -244,7 +246,7 @@ pub enum PhaseError {
 }
 
 /// Tunables of the aligners, with defaults for a navigation-grade IMU on a parked vehicle.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AlignmentConfig {
     /// Expected residual accelerometer bias, 1σ [m/s²] (sets the tilt 1σ floor δa/g).
     pub accel_bias_sigma: f64,
@@ -337,6 +339,82 @@ pub fn aligner_by_name(
         "loop" => Ok(Box::new(LoopAligner::new(site, config))),
         "kalman" => Ok(Box::new(KalmanAligner::new(site, config))),
         other => Err(UnknownAligner(other.to_string())),
+    }
+}
+
+/// One of the aligners by value, for a stage that keeps its aligner in its checkpoints: the
+/// implementation is part of the serialized state (`"loop"` or `"kalman"`), so a restored
+/// stage continues with the one its predecessor ran.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub enum AnyAligner {
+    /// [`LoopAligner`].
+    Loop(Box<LoopAligner>),
+    /// [`KalmanAligner`].
+    Kalman(Box<KalmanAligner>),
+}
+
+impl AnyAligner {
+    /// The aligner named `name` (see [`aligner_by_name`]).
+    pub fn by_name(
+        name: &str,
+        site: Site,
+        config: AlignmentConfig,
+    ) -> Result<AnyAligner, UnknownAligner> {
+        match name {
+            "loop" => Ok(AnyAligner::Loop(Box::new(LoopAligner::new(site, config)))),
+            "kalman" => Ok(AnyAligner::Kalman(Box::new(KalmanAligner::new(
+                site, config,
+            )))),
+            other => Err(UnknownAligner(other.to_string())),
+        }
+    }
+
+    /// The site the aligner was built for.
+    pub fn site(&self) -> &Site {
+        match self {
+            AnyAligner::Loop(a) => a.site(),
+            AnyAligner::Kalman(a) => a.site(),
+        }
+    }
+
+    /// The configuration the aligner was built with.
+    pub fn config(&self) -> &AlignmentConfig {
+        match self {
+            AnyAligner::Loop(a) => a.config(),
+            AnyAligner::Kalman(a) => a.config(),
+        }
+    }
+
+    fn inner(&self) -> &dyn FineAligner {
+        match self {
+            AnyAligner::Loop(a) => a.as_ref(),
+            AnyAligner::Kalman(a) => a.as_ref(),
+        }
+    }
+
+    fn inner_mut(&mut self) -> &mut dyn FineAligner {
+        match self {
+            AnyAligner::Loop(a) => a.as_mut(),
+            AnyAligner::Kalman(a) => a.as_mut(),
+        }
+    }
+}
+
+impl FineAligner for AnyAligner {
+    fn name(&self) -> &'static str {
+        self.inner().name()
+    }
+
+    fn step(&mut self, sample: &ImuRecord) -> AlignmentReport {
+        self.inner_mut().step(sample)
+    }
+
+    fn command_phase(&mut self, phase: Phase) -> Result<(), PhaseError> {
+        self.inner_mut().command_phase(phase)
+    }
+
+    fn phase(&self) -> Phase {
+        self.inner().phase()
     }
 }
 

@@ -43,14 +43,14 @@ pub fn loop_gains(omega: f64, damping: f64) -> (f64, f64, f64) {
 }
 
 /// Loop state saved at a block boundary, for the roll-back when motion is detected.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug, Default, serde::Serialize, serde::Deserialize)]
 struct Snapshot {
     v: Vector2<f64>,
     w: Vector2<f64>,
 }
 
 /// The loop-based aligner (launch-file name `"loop"`).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct LoopAligner {
     site: Site,
     cfg: AlignmentConfig,
@@ -123,6 +123,11 @@ impl LoopAligner {
     /// The site this aligner was built for.
     pub fn site(&self) -> &Site {
         &self.site
+    }
+
+    /// The configuration this aligner was built with.
+    pub fn config(&self) -> &AlignmentConfig {
+        &self.cfg
     }
 
     /// Current attitude estimate q_b^n.

@@ -1,29 +1,28 @@
 //! The `ins-alignment` stage process: corrected IMU in, alignment reports out, sequenced by the
 //! supervisor's mode commands through the checkpoint protocol ([`crate::sequencer`]).
 //!
-//! Inputs `imu/corrected` (main input) and `supervisor/mode`; output `alignment/state`. While
-//! the stage waits (for the first command, or for the answer to a checkpoint) it keeps draining
-//! the corrected input into a bounded ring buffer, so the lossless chain upstream is never
-//! held up by it; an overflow drops the oldest sample, counted as an error and logged once.
+//! Inputs `imu/corrected` (main input) and `supervisor/mode`; output `alignment/state`. The
+//! stage takes at most a small number of samples ahead of the aligner into a bounded ring
+//! buffer; while it waits (for the first command, or for the answer to a checkpoint) the rest
+//! stays upstream. An overflow of the buffer drops the oldest sample, counted as an error and
+//! as excluded, and logged once.
+//!
+//! Recovery (README "Recovery"): after every input sample flagged `HEADER_CUT` it checkpoints
+//! its [`AlignmentLogic`] (the ring buffer is not part of it); started with `--restore` it
+//! resumes from that state, waits for its consumers, republishes the cut sample's report and
+//! goes on with the samples after the cut, which the upstream resends.
 
 use std::collections::VecDeque;
 use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
-use ins_imu::ImuRecord;
 use ins_messages::topics::{AlignmentTopic, CorrectedImuTopic, ModeCommandTopic};
-use ins_messages::{
-    ALIGN_CHECKPOINT, ALIGN_CONVERGED, ALIGN_DEGRADED, ALIGN_MOTION_DETECTED, ALIGN_REFUSED,
-    AlignmentState, CorrectedImu, HEADER_END_OF_STREAM, HEADER_STREAM_ERROR, Header, IMU_INVALID,
-    Mode, ModeCommand, StageId, StageState,
-};
+use ins_messages::{CorrectedImu, Header, ModeCommand, StageId, StageState};
 use ins_runtime::{Flow, Input, Output, RunEnd, Stage, StageArgs};
 
-use crate::sequencer::{CommandOutcome, Directive, SampleAction, Sequencer};
-use crate::{
-    ALIGNER_NAMES, AlignmentConfig, AlignmentReport, FineAligner, HeadingLimitation, Phase, Site,
-    aligner_by_name,
-};
+use crate::logic::{AlignmentLogic, CommandEvent, STATE_FORMAT, Taken};
+use crate::sequencer::Sequencer;
+use crate::{ALIGNER_NAMES, AlignmentConfig, AnyAligner, FineAligner, Phase, Site};
 
 /// Sensor grade whose default 1σ floors the aligner uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -49,6 +48,10 @@ Protocol (README \"Modes\", \"Alignment checkpoints\"): nothing is processed bef
 supervisor/mode command; every processed sample is reported on alignment/state; every
 --checkpoint-s of sample time the report is flagged ALIGN_CHECKPOINT and the stage waits for the
 command for imu_seq + 1 (same phase: continue; next phase: switch; navigate/idle: done).
+
+Recovery (README \"Recovery\"): after every input sample flagged HEADER_CUT the stage publishes a
+checkpoint of its whole state; started with --restore FILE (written by the supervisor) it resumes
+from it exactly, with the samples after the cut resent by the upstream.
 
 Example:
   ins-alignment --domain run1 --lat 34.246048 --lon 108.909664 --height 380 --aligner loop";
@@ -116,103 +119,16 @@ fn positive(s: &str) -> Result<f64, String> {
     }
 }
 
-/// The wire phase of an alignment phase.
-pub fn phase_mode(phase: Phase) -> Mode {
-    match phase {
-        Phase::CoarseLeveling => Mode::CoarseLeveling,
-        Phase::FineLeveling => Mode::FineLeveling,
-        Phase::Gyrocompassing => Mode::Gyrocompassing,
-    }
-}
+pub use crate::logic::{alignment_state, mode_directive, phase_mode, usable_record};
 
-/// What a wire mode asks of the alignment; `None` for a value this version does not know.
-pub fn mode_directive(mode: u32) -> Option<Directive> {
-    Some(match Mode::from_wire(mode)? {
-        Mode::CoarseLeveling => Directive::Phase(Phase::CoarseLeveling),
-        Mode::FineLeveling => Directive::Phase(Phase::FineLeveling),
-        Mode::Gyrocompassing => Directive::Phase(Phase::Gyrocompassing),
-        Mode::Navigate | Mode::Idle | Mode::Fault => Directive::Finish,
-    })
-}
-
-/// The wire report of `report` for the input sample `header`, with extra `ALIGN_*` flags.
-/// `reason` is the motion reason's code if motion was detected, else the heading
-/// limitation's code, else 0.
-pub fn alignment_state(report: &AlignmentReport, header: Header, extra: u32) -> AlignmentState {
-    let mut flags = extra;
-    if report.converged {
-        flags |= ALIGN_CONVERGED;
-    }
-    if report.motion.is_some() {
-        flags |= ALIGN_MOTION_DETECTED;
-    }
-    match report.heading_limitation {
-        Some(HeadingLimitation::HighLatitude(_)) => flags |= ALIGN_DEGRADED,
-        Some(HeadingLimitation::NearPole(_)) => flags |= ALIGN_REFUSED,
-        None => {}
-    }
-    let reason = report
-        .motion
-        .map(|m| m.code())
-        .or(report.heading_limitation.map(|l| l.code()))
-        .unwrap_or(0);
-    let q = report.attitude;
-    AlignmentState {
-        header,
-        phase: phase_mode(report.phase) as u32,
-        flags,
-        q_bn: [q.w, q.i, q.j, q.k],
-        euler: [report.euler.roll, report.euler.pitch, report.euler.heading],
-        sigma: report.sigma,
-        residual_accel: report.residual_accel,
-        heading_rate: report.heading_rate,
-        time_in_phase: report.time_in_phase,
-        reason,
-        reserved: 0,
-    }
-}
-
-/// The header of a derived sample: the input's trace fields and flags.
-fn trace(h: &Header) -> Header {
-    Header {
-        imu_seq: h.imu_seq,
-        sensor_time_ns: h.sensor_time_ns,
-        origin_mono_ns: h.origin_mono_ns,
-        flags: h.flags,
-        ..Header::default()
-    }
-}
-
-/// A corrected sample as the aligner's input; `None` if it must not be used (flagged invalid,
-/// or a non-finite or non-positive interval or increment).
-pub fn usable_record(s: &CorrectedImu) -> Option<ImuRecord> {
-    let finite = s.dtheta.iter().chain(&s.dv).all(|x| x.is_finite());
-    if s.status & IMU_INVALID != 0 || !finite || !(s.dt.is_finite() && s.dt > 0.0) {
-        return None;
-    }
-    Some(ImuRecord {
-        seq: s.header.imu_seq,
-        t_ns: s.header.sensor_time_ns,
-        dt: s.dt,
-        dtheta: s.dtheta,
-        dv: s.dv,
-        status: u64::from(s.status),
-    })
-}
-
-/// The stage's state between wake-ups.
+/// The stage's state between wake-ups: the logic (checkpointed) and the samples it holds
+/// (not checkpointed: they come again from upstream after a restart).
 struct Worker {
-    aligner: Box<dyn FineAligner>,
-    seq: Sequencer,
+    logic: AlignmentLogic,
     ring: VecDeque<CorrectedImu>,
     capacity: usize,
-    last: Option<AlignmentReport>,
-    invalid: u64,
-    overflowed: u64,
-    ignored_commands: u64,
-    /// The end-of-stream header, once it has been taken from the ring.
-    finished: Option<Header>,
     supervisor_gone_logged: bool,
+    checkpoint_failures: u64,
 }
 
 impl Worker {
@@ -220,7 +136,8 @@ impl Worker {
         if self.ring.len() >= self.capacity {
             self.ring.pop_front();
             stage.count_error();
-            if self.overflowed == 0 {
+            stage.count_excluded(1);
+            if self.logic.note_overflow() {
                 tracing::error!(
                     capacity = self.capacity,
                     imu_seq = s.header.imu_seq,
@@ -228,166 +145,190 @@ impl Worker {
                      samples (raise --buffer-samples or check the supervisor)"
                 );
             }
-            self.overflowed += 1;
         }
         self.ring.push_back(s);
     }
 
     fn command(&mut self, stage: &Stage, c: &ModeCommand) {
-        let Some(directive) = mode_directive(c.mode) else {
+        let event = self.logic.command(c.header.imu_seq, c.mode);
+        log_command(stage, c.header.imu_seq, &event);
+    }
+
+    /// Checkpoints the logic after the cut sample `header` (failures are counted and logged:
+    /// they cost only the recovery point).
+    fn checkpoint(&mut self, stage: &Stage, main: &Input<CorrectedImuTopic>, header: &Header) {
+        if let Err(e) = stage.checkpoint(main, header, STATE_FORMAT, &self.logic) {
+            stage.count_error();
+            self.checkpoint_failures += 1;
+            if self.checkpoint_failures == 1 || self.checkpoint_failures.is_power_of_two() {
+                tracing::error!(
+                    imu_seq = header.imu_seq,
+                    failures = self.checkpoint_failures,
+                    "checkpoint not published: {e}"
+                );
+            }
+        }
+    }
+
+    /// Takes buffered samples while the protocol allows. Returns the end-of-stream header
+    /// once the final report is out.
+    fn process(
+        &mut self,
+        stage: &Stage,
+        main: &Input<CorrectedImuTopic>,
+        out: &Output<AlignmentTopic>,
+    ) -> Result<Option<Header>, BoxError> {
+        while let Some(&s) = self.ring.front() {
+            let o = self.logic.take(&s);
+            if o.taken == Taken::Hold {
+                break;
+            }
+            self.ring.pop_front();
+            if let Some((imu_seq, event)) = &o.answer {
+                log_command(stage, *imu_seq, event);
+            }
+            // The checkpoint goes out before the cut sample's report, which it carries: a
+            // successor republishes it, so no answer of the supervisor can be to a report
+            // after the checkpoint a successor resumes from but one.
+            if o.checkpoint {
+                self.checkpoint(stage, main, &s.header);
+            }
+            match o.taken {
+                Taken::Report(r) => out.publish(r)?,
+                Taken::Skipped => {}
+                Taken::Excluded { first } => {
+                    stage.count_error();
+                    stage.count_excluded(1);
+                    if first {
+                        tracing::warn!(
+                            imu_seq = s.header.imu_seq,
+                            status = s.status,
+                            "invalid sample not used by the aligner (further ones counted only)"
+                        );
+                    }
+                }
+                Taken::End(r) => {
+                    out.publish(r)?;
+                    return Ok(Some(s.header));
+                }
+                Taken::Hold => unreachable!("held samples stay in the ring"),
+            }
+        }
+        Ok(None)
+    }
+}
+
+/// Logs a command's effect; refused and unknown ones count as errors.
+fn log_command(stage: &Stage, imu_seq: u64, event: &CommandEvent) {
+    match event {
+        CommandEvent::UnknownMode(mode) => {
+            stage.count_error();
+            tracing::warn!(mode, imu_seq, "unknown mode in command, ignored");
+        }
+        CommandEvent::Started {
+            commanded,
+            first_seq,
+        } => {
+            tracing::info!(
+                phase = commanded.name(),
+                first_seq,
+                "first command: alignment starts"
+            );
+            if *commanded != Phase::CoarseLeveling {
+                tracing::warn!(
+                    commanded = commanded.name(),
+                    "the mode in force is past coarse leveling, but this stage has no state \
+                     to resume from: starting at coarse leveling"
+                );
+            }
+        }
+        CommandEvent::Continued => {}
+        CommandEvent::Switched(phase) => {
+            tracing::info!(phase = phase.name(), imu_seq, "phase switched")
+        }
+        CommandEvent::Refused { error, stays } => {
             stage.count_error();
             tracing::warn!(
-                mode = c.mode,
-                imu_seq = c.header.imu_seq,
-                "unknown mode in command, ignored"
+                imu_seq,
+                stays = stays.name(),
+                "phase command refused: {error}"
             );
-            return;
-        };
-        match self.seq.on_command(c.header.imu_seq, directive) {
-            CommandOutcome::Start { phase, first_seq } => {
-                tracing::info!(
-                    phase = phase.name(),
-                    first_seq,
-                    "first command: alignment starts"
-                );
-                if phase != Phase::CoarseLeveling {
-                    tracing::warn!(
-                        commanded = phase.name(),
-                        "the mode in force is past coarse leveling, but this stage has no state \
-                         to resume from: starting at coarse leveling"
-                    );
-                    self.seq.set_phase(self.aligner.phase());
-                }
-            }
-            CommandOutcome::Continue => {}
-            CommandOutcome::Switch(phase) => match self.aligner.command_phase(phase) {
-                Ok(()) => tracing::info!(
-                    phase = phase.name(),
-                    imu_seq = c.header.imu_seq,
-                    "phase switched"
-                ),
-                Err(e) => {
-                    stage.count_error();
-                    tracing::warn!(imu_seq = c.header.imu_seq, "phase command refused: {e}");
-                    self.seq.set_phase(self.aligner.phase());
-                }
-            },
-            CommandOutcome::Finish => {
-                tracing::info!(
-                    imu_seq = c.header.imu_seq,
-                    mode = c.mode,
-                    "alignment done; draining the input to its end"
-                );
-            }
-            CommandOutcome::Ignored { got, expected } => {
-                self.ignored_commands += 1;
-                tracing::debug!(
-                    got,
-                    ?expected,
-                    "command not for the awaited sample, ignored"
-                );
-            }
         }
-    }
-
-    /// Takes buffered samples while the protocol allows. Returns whether the stream ended.
-    fn process(&mut self, stage: &Stage, out: &Output<AlignmentTopic>) -> Result<bool, BoxError> {
-        while self.finished.is_none() && self.seq.can_process() {
-            let Some(s) = self.ring.pop_front() else {
-                break;
-            };
-            if s.header.is_end_of_stream() {
-                self.finished = Some(s.header);
-                break;
-            }
-            if self.seq.is_done() {
-                continue;
-            }
-            let Some(record) = usable_record(&s) else {
-                stage.count_error();
-                if self.invalid == 0 {
-                    tracing::warn!(
-                        imu_seq = s.header.imu_seq,
-                        status = s.status,
-                        "invalid sample not used by the aligner (further ones counted only)"
-                    );
-                }
-                self.invalid += 1;
-                continue;
-            };
-            let action = self
-                .seq
-                .on_sample(s.header.imu_seq, s.header.sensor_time_ns);
-            let extra = match action {
-                SampleAction::Skip => continue,
-                SampleAction::Hold => {
-                    // Not reached: can_process() was checked. Keep the sample anyway.
-                    self.ring.push_front(s);
-                    break;
-                }
-                SampleAction::Process => 0,
-                SampleAction::Checkpoint => ALIGN_CHECKPOINT,
-            };
-            let report = self.aligner.step(&record);
-            self.last = Some(report);
-            out.publish(alignment_state(&report, trace(&s.header), extra))?;
+        CommandEvent::Finished => {
+            tracing::info!(imu_seq, "alignment done; draining the input to its end")
         }
-        Ok(self.finished.is_some())
-    }
-
-    fn end_of_stream(&self, out: &Output<AlignmentTopic>, eos: &Header) -> Result<(), BoxError> {
-        let mut header = trace(eos);
-        header.flags = HEADER_END_OF_STREAM | (eos.flags & HEADER_STREAM_ERROR);
-        let state = match &self.last {
-            Some(r) => alignment_state(r, header, 0),
-            None => AlignmentState {
-                header,
-                phase: phase_mode(self.aligner.phase()) as u32,
-                ..AlignmentState::default()
-            },
-        };
-        out.publish(state)?;
-        Ok(())
+        CommandEvent::Deferred {
+            awaited: Some(awaited),
+        } => tracing::info!(
+            imu_seq,
+            awaited,
+            "command for a later checkpoint than the one awaited: kept until it is reached"
+        ),
+        CommandEvent::Deferred { awaited: None } => tracing::debug!(
+            imu_seq,
+            "command for a checkpoint not reached yet: kept until it is"
+        ),
+        CommandEvent::Ignored { expected } => tracing::debug!(
+            imu_seq,
+            ?expected,
+            "command not for the awaited sample, ignored"
+        ),
     }
 }
 
 type BoxError = Box<dyn std::error::Error + Send + Sync>;
 
-/// Runs the stage until the end of its input or a termination signal.
+/// Runs the stage until the end of its input or a termination signal. Started with
+/// `--restore`, it resumes from its predecessor's checkpoint (README "Recovery").
 pub fn run(cli: &Cli) -> Result<RunEnd, Box<dyn std::error::Error>> {
     let options = cli.stage.init(StageId::Alignment);
     let site = Site::from_degrees(cli.lat, cli.lon, cli.height);
-    let aligner = aligner_by_name(&cli.aligner, site, cli.grade.config())?;
-    let seq = Sequencer::new(cli.checkpoint_s)?;
+    let aligner = AnyAligner::by_name(&cli.aligner, site, cli.grade.config())?;
+    let fresh = AlignmentLogic::new(aligner, Sequencer::new(cli.checkpoint_s)?);
     let stage = Stage::new(options)?;
     let output = stage.publisher::<AlignmentTopic>()?;
     let corrected: Input<CorrectedImuTopic> = stage.subscriber()?;
     let modes: Input<ModeCommandTopic> = stage.subscriber()?;
+    let mut logic = match stage.restore::<AlignmentLogic>(STATE_FORMAT)? {
+        Some(restored) => {
+            restored.state.check_resumes(&fresh)?;
+            let l = restored.state;
+            tracing::info!(
+                next_seq = restored.next_seq,
+                phase = l.aligner().phase().name(),
+                state = ?l.sequencer().state(),
+                "restored from the predecessor's checkpoint"
+            );
+            l
+        }
+        None => fresh,
+    };
     let timeout = Duration::from_secs_f64(cli.connect_timeout_s);
     corrected.connect(timeout)?;
     modes.connect(timeout)?;
     stage.set_state(StageState::Ready);
+    stage.wait_for_consumers(&[&output], timeout)?;
+    if let Some(r) = logic.take_unpublished() {
+        output.publish(r)?;
+    }
     tracing::info!(
-        aligner = aligner.name(),
+        aligner = logic.aligner().name(),
         lat = cli.lat,
         grade = ?cli.grade,
         checkpoint_s = cli.checkpoint_s,
-        "connected; waiting for the first mode command"
+        restored = stage.is_successor(),
+        "connected; waiting for the mode command"
     );
     let capacity = cli.buffer_samples as usize;
     let mut w = Worker {
-        aligner,
-        seq,
-        ring: VecDeque::with_capacity(capacity),
+        logic,
+        ring: VecDeque::with_capacity(capacity.min(INPUT_HIGH_WATER)),
         capacity,
-        last: None,
-        invalid: 0,
-        overflowed: 0,
-        ignored_commands: 0,
-        finished: None,
         supervisor_gone_logged: false,
+        checkpoint_failures: 0,
     };
     let end = stage.run(&[&corrected, &modes], |wake| {
+        let mut finished;
         loop {
             // Take input only up to a small high-water mark: while a checkpoint waits for
             // its answer the rest stays in shared memory, so the lossless chain upstream is
@@ -404,7 +345,8 @@ pub fn run(cli: &Cli) -> Result<RunEnd, Box<dyn std::error::Error>> {
                 progressed = true;
             }
             let before = w.ring.len();
-            if w.process(&stage, &output)? {
+            finished = w.process(&stage, &corrected, &output)?;
+            if finished.is_some() {
                 break;
             }
             progressed |= w.ring.len() != before;
@@ -412,32 +354,37 @@ pub fn run(cli: &Cli) -> Result<RunEnd, Box<dyn std::error::Error>> {
                 break;
             }
         }
-        if w.finished.is_none()
-            && !w.seq.can_process()
+        if finished.is_none()
+            && !w.logic.can_take()
             && wake.deadline
             && w.ring.back().is_some_and(|s| s.header.is_end_of_stream())
             && modes.publisher_count() == 0
         {
             // The input has ended and nobody is left to answer: end with what we have.
+            let held = w.ring.len() as u64 - 1;
             if !w.supervisor_gone_logged {
                 tracing::warn!(
-                    state = ?w.seq.state(),
-                    held = w.ring.len() - 1,
+                    state = ?w.logic.sequencer().state(),
+                    held,
                     "input ended while waiting for a command, and no supervisor publishes \
                      commands: ending without the held samples"
                 );
                 w.supervisor_gone_logged = true;
             }
-            w.finished = w.ring.pop_back().map(|s| s.header);
+            if let Some(eos) = w.ring.pop_back() {
+                stage.count_excluded(held);
+                w.ring.clear();
+                output.publish(w.logic.end_of_stream(&eos.header))?;
+                finished = Some(eos.header);
+            }
         }
-        if let Some(eos) = w.finished {
-            w.end_of_stream(&output, &eos)?;
+        if let Some(eos) = finished {
             stage.set_state(StageState::Finished);
             tracing::info!(
                 imu_seq = eos.imu_seq,
-                invalid = w.invalid,
-                overflowed = w.overflowed,
-                ignored_commands = w.ignored_commands,
+                invalid = w.logic.invalid(),
+                overflowed = w.logic.overflowed(),
+                ignored_commands = w.logic.ignored_commands(),
                 "end of stream"
             );
             return Ok(Flow::Finish);

@@ -8,7 +8,12 @@
 //!   the next k is the first multiple beyond that sample). Integer nanoseconds, so the spacing
 //!   never drifts.
 //! - After a checkpoint on sample `s` nothing is processed until a command for `s + 1` arrives;
-//!   commands for any other sample are stale and ignored.
+//!   commands for earlier samples are stale and ignored.
+//! - A command for a later sample than any answer awaited now is kept (deferred) and applied
+//!   when the checkpoint it answers is reached. The supervisor answers only reported
+//!   checkpoints, so this happens only to a stage restored from a checkpoint: the mode in force
+//!   it finds may answer a checkpoint its predecessor reported after that checkpoint, which the
+//!   restored stage reaches again (README "Recovery").
 //! - A `Navigate`, `Idle` or `Fault` command ends the alignment: everything after is skipped.
 //!
 //! ```
@@ -32,7 +37,7 @@
 use crate::Phase;
 
 /// What a mode command asks of the alignment.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Directive {
     /// Run (or continue) this alignment phase.
     Phase(Phase),
@@ -41,7 +46,7 @@ pub enum Directive {
 }
 
 /// Where the protocol stands.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum SequencerState {
     /// No command yet: samples are held.
     AwaitingFirstCommand,
@@ -72,7 +77,15 @@ pub enum CommandOutcome {
     Switch(Phase),
     /// The alignment is over.
     Finish,
-    /// Not the awaited answer (stale or unexpected `imu_seq`, or after the end): ignored.
+    /// A command for a later checkpoint than the one awaited (or for a checkpoint not yet
+    /// reached): kept, and applied when that checkpoint is reached.
+    Deferred {
+        /// The `imu_seq` the command carried.
+        got: u64,
+        /// The `imu_seq` an answer would need now (`None`: no answer is awaited).
+        awaited: Option<u64>,
+    },
+    /// Not the awaited answer (stale `imu_seq`, or after the end): ignored.
     Ignored {
         /// The `imu_seq` the command carried.
         got: u64,
@@ -100,8 +113,11 @@ pub enum SampleAction {
 #[error("checkpoint interval {0} s is not a positive number (at least 1 µs)")]
 pub struct BadInterval(pub f64);
 
+/// Deferred commands kept at most (the farthest ones are dropped beyond).
+const MAX_DEFERRED: usize = 8;
+
 /// The protocol state machine (see the module docs).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Sequencer {
     interval_ns: i64,
     first_seq: u64,
@@ -109,6 +125,10 @@ pub struct Sequencer {
     next_k: i64,
     phase: Phase,
     state: SequencerState,
+    /// The last sample taken (skipped or processed).
+    last_seq: Option<u64>,
+    /// Commands for later checkpoints, by increasing `imu_seq`.
+    deferred: Vec<(u64, Directive)>,
 }
 
 impl Sequencer {
@@ -124,6 +144,8 @@ impl Sequencer {
             next_k: 1,
             phase: Phase::CoarseLeveling,
             state: SequencerState::AwaitingFirstCommand,
+            last_seq: None,
+            deferred: Vec::new(),
         })
     }
 
@@ -146,6 +168,16 @@ impl Sequencer {
     /// Whether the alignment has ended by command.
     pub fn is_done(&self) -> bool {
         self.state == SequencerState::Done
+    }
+
+    /// The checkpoint interval (ns).
+    pub fn interval_ns(&self) -> i64 {
+        self.interval_ns
+    }
+
+    /// The deferred commands (`imu_seq`, directive), by increasing `imu_seq`.
+    pub fn deferred(&self) -> &[(u64, Directive)] {
+        &self.deferred
     }
 
     /// Sensor time of the next checkpoint [ns] (`None` before the first processed sample).
@@ -172,6 +204,7 @@ impl Sequencer {
                 }
             },
             SequencerState::AwaitingAnswer { imu_seq: expected } if expected == imu_seq => {
+                self.deferred.retain(|(s, _)| *s > expected);
                 match directive {
                     Directive::Phase(p) if p == self.phase => {
                         self.state = SequencerState::Running;
@@ -184,18 +217,66 @@ impl Sequencer {
                     }
                     Directive::Finish => {
                         self.state = SequencerState::Done;
+                        self.deferred.clear();
                         CommandOutcome::Finish
                     }
+                }
+            }
+            SequencerState::AwaitingAnswer { imu_seq: expected } if imu_seq > expected => {
+                self.defer(imu_seq, directive);
+                CommandOutcome::Deferred {
+                    got: imu_seq,
+                    awaited: Some(expected),
                 }
             }
             SequencerState::AwaitingAnswer { imu_seq: expected } => CommandOutcome::Ignored {
                 got: imu_seq,
                 expected: Some(expected),
             },
+            // The next checkpoint is at the next sample at the earliest, its answer one later.
+            SequencerState::Running if imu_seq > self.next_seq() => {
+                self.defer(imu_seq, directive);
+                CommandOutcome::Deferred {
+                    got: imu_seq,
+                    awaited: None,
+                }
+            }
             SequencerState::Running | SequencerState::Done => CommandOutcome::Ignored {
                 got: imu_seq,
                 expected: None,
             },
+        }
+    }
+
+    /// The first sample not taken yet (while running).
+    fn next_seq(&self) -> u64 {
+        self.last_seq
+            .map_or(self.first_seq, |l| (l + 1).max(self.first_seq))
+    }
+
+    fn defer(&mut self, imu_seq: u64, directive: Directive) {
+        // A later command for the same sample replaces an earlier one.
+        match self.deferred.binary_search_by_key(&imu_seq, |(s, _)| *s) {
+            Ok(i) => self.deferred[i].1 = directive,
+            Err(i) => self.deferred.insert(i, (imu_seq, directive)),
+        }
+        self.deferred.truncate(MAX_DEFERRED);
+    }
+
+    /// After a checkpoint: the deferred command that answers it, if one arrived before it
+    /// was reached (drops the deferred commands it makes stale). Apply it with
+    /// [`Sequencer::on_command`].
+    pub fn take_due(&mut self) -> Option<(u64, Directive)> {
+        let SequencerState::AwaitingAnswer { imu_seq: expected } = self.state else {
+            return None;
+        };
+        self.deferred.retain(|(s, _)| *s >= expected);
+        match self.deferred.first() {
+            Some(&(s, d)) if s == expected => {
+                self.deferred.remove(0);
+                Some((s, d))
+            }
+            _ => None,
         }
     }
 
@@ -212,8 +293,12 @@ impl Sequencer {
                 SampleAction::Hold
             }
             SequencerState::Done => SampleAction::Skip,
-            SequencerState::Running if imu_seq < self.first_seq => SampleAction::Skip,
+            SequencerState::Running if imu_seq < self.first_seq => {
+                self.last_seq = Some(imu_seq);
+                SampleAction::Skip
+            }
             SequencerState::Running => {
+                self.last_seq = Some(imu_seq);
                 let origin = *self.origin_ns.get_or_insert(sensor_time_ns);
                 let since = sensor_time_ns - origin;
                 if since >= self.next_k * self.interval_ns {
@@ -316,9 +401,9 @@ mod tests {
         assert_eq!(s.on_sample(100, 1_010 * ms), SampleAction::Checkpoint);
         assert!(!s.can_process());
         assert_eq!(s.on_sample(101, 1_020 * ms), SampleAction::Hold);
-        // A stale command (the one in force before, or for the checkpoint sample itself) and
-        // a future one are ignored; the wait goes on.
-        for stale in [0, 100, 102] {
+        // A stale command (the one in force before, or for the checkpoint sample itself) is
+        // ignored; the wait goes on.
+        for stale in [0, 100] {
             assert_eq!(
                 s.on_command(stale, Directive::Phase(Phase::FineLeveling)),
                 CommandOutcome::Ignored {
@@ -328,6 +413,15 @@ mod tests {
             );
             assert!(!s.can_process());
         }
+        // One for a later sample is kept for later, the wait goes on.
+        assert_eq!(
+            s.on_command(102, Directive::Phase(Phase::FineLeveling)),
+            CommandOutcome::Deferred {
+                got: 102,
+                awaited: Some(101)
+            }
+        );
+        assert!(!s.can_process());
         assert_eq!(s.phase(), Phase::CoarseLeveling);
         assert_eq!(
             s.on_command(101, Directive::Phase(Phase::FineLeveling)),
@@ -335,15 +429,78 @@ mod tests {
         );
         assert_eq!(s.phase(), Phase::FineLeveling);
         assert!(s.can_process());
-        // A command while running (no checkpoint pending) is ignored too.
+        // A command while running for a sample already taken is ignored; one for a later
+        // sample is deferred, and dropped when the next checkpoint does not match it.
+        assert_eq!(s.on_sample(101, 1_020 * ms), SampleAction::Process);
         assert_eq!(
-            s.on_command(102, Directive::Phase(Phase::Gyrocompassing)),
+            s.on_command(101, Directive::Phase(Phase::FineLeveling)),
             CommandOutcome::Ignored {
-                got: 102,
+                got: 101,
                 expected: None
             }
         );
+        assert!(matches!(
+            s.on_command(150, Directive::Phase(Phase::Gyrocompassing)),
+            CommandOutcome::Deferred {
+                got: 150,
+                awaited: None
+            }
+        ));
         assert_eq!(s.phase(), Phase::FineLeveling);
+        for k in 102..200u64 {
+            assert_eq!(
+                s.on_sample(k, (k as i64 + 1) * 10 * ms),
+                SampleAction::Process
+            );
+        }
+        assert_eq!(s.on_sample(200, 2_010 * ms), SampleAction::Checkpoint);
+        assert_eq!(s.take_due(), None);
+        assert!(s.deferred().is_empty(), "{:?}", s.deferred());
+        assert!(!s.can_process());
+    }
+
+    #[test]
+    fn a_deferred_answer_is_applied_at_its_checkpoint() {
+        let mut s = Sequencer::new(1.0).unwrap();
+        s.on_command(0, COARSE);
+        let ms = 1_000_000;
+        let fine = Directive::Phase(Phase::FineLeveling);
+        // Answers for checkpoints 1 (sample 100) and 2 (sample 200) arrive early.
+        assert!(matches!(
+            s.on_command(201, fine),
+            CommandOutcome::Deferred { .. }
+        ));
+        assert!(matches!(
+            s.on_command(101, COARSE),
+            CommandOutcome::Deferred { .. }
+        ));
+        assert_eq!(s.deferred(), &[(101, COARSE), (201, fine)]);
+        for k in 0..100u64 {
+            assert_eq!(s.take_due(), None);
+            s.on_sample(k, (k as i64 + 1) * 10 * ms);
+        }
+        assert_eq!(s.on_sample(100, 1_010 * ms), SampleAction::Checkpoint);
+        assert_eq!(s.take_due(), Some((101, COARSE)));
+        assert_eq!(s.on_command(101, COARSE), CommandOutcome::Continue);
+        for k in 101..200u64 {
+            assert_eq!(
+                s.on_sample(k, (k as i64 + 1) * 10 * ms),
+                SampleAction::Process
+            );
+        }
+        assert_eq!(s.on_sample(200, 2_010 * ms), SampleAction::Checkpoint);
+        let (seq, d) = s.take_due().unwrap();
+        assert_eq!(
+            s.on_command(seq, d),
+            CommandOutcome::Switch(Phase::FineLeveling)
+        );
+        assert!(s.deferred().is_empty());
+        // At most MAX_DEFERRED are kept: the nearest ones.
+        for j in (1..=20u64).rev() {
+            s.on_command(1000 * j + 1, fine);
+        }
+        let kept: Vec<u64> = s.deferred().iter().map(|(q, _)| *q).collect();
+        assert_eq!(kept, (1..=8).map(|j| 1000 * j + 1).collect::<Vec<_>>());
     }
 
     #[test]

@@ -97,7 +97,8 @@ fn supervised_alignment_over_shared_memory_meets_the_limits() {
         .args(["--heartbeat-ms", "50", "--checkpoint-s", "1"]);
     let mut proc = Proc::spawn("ins-alignment", cmd);
 
-    // Handshake: the stage reports Ready once connected to both inputs.
+    // Handshake: the stage reports Ready once connected to both inputs (and Running right
+    // after: the heartbeat thread may report either first).
     reports.connect(Duration::from_secs(30)).unwrap();
     beats.connect(Duration::from_secs(30)).unwrap();
     let deadline = Instant::now() + Duration::from_secs(30);
@@ -108,7 +109,10 @@ fn supervised_alignment_over_shared_memory_meets_the_limits() {
         );
         if let Some(hb) = beats.receive_timeout(Duration::from_millis(100)).unwrap()
             && hb.instance_name() == "align"
-            && hb.state == StageState::Ready as u32
+            && matches!(
+                StageState::from_wire(hb.state),
+                Some(StageState::Ready | StageState::Running)
+            )
         {
             break;
         }
