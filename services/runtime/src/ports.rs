@@ -370,6 +370,10 @@ pub struct InputPosition {
 /// The receiving end of a topic.
 pub struct Input<T: Topic> {
     subscriber: Subscriber<Svc, T::Payload, ()>,
+    /// A restarted stage's second subscriber, with room for the whole resend history: read
+    /// first, and dropped once drained, so that the lasting subscriber's usual buffer again
+    /// bounds how far upstream runs ahead (README "Recovery").
+    catch_up: RefCell<Option<Subscriber<Svc, T::Payload, ()>>>,
     listener: Listener<Svc>,
     service: PubSubFactory<Svc, T::Payload, ()>,
     name: String,
@@ -386,20 +390,33 @@ impl<T: Topic> Input<T> {
         node: &Node<Svc>,
         domain: &str,
         shared: Arc<Shared>,
-        buffer: usize,
+        catch_up: bool,
         register: bool,
     ) -> Result<Self, SetupError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
         let (service, event) = open_topic::<T>(node, domain)?;
         let name = T::SPEC.service_name();
-        let subscriber = service
-            .subscriber_builder()
-            .buffer_size(buffer.clamp(1, T::SPEC.max_subscriber_buffer))
-            .create()
-            .map_err(|e| SetupError::Port {
-                port: "subscriber",
-                service: name.clone(),
-                reason: format!("{e:?}"),
-            })?;
+        let create = |buffer: usize| {
+            let s = service
+                .subscriber_builder()
+                .buffer_size(buffer.clamp(1, T::SPEC.max_subscriber_buffer))
+                .create()
+                .map_err(|e| SetupError::Port {
+                    port: "subscriber",
+                    service: name.clone(),
+                    reason: format!("{e:?}"),
+                })?;
+            // Connected at once: a full queue then holds a lossless publisher back instead of
+            // dropping (pitfall 2).
+            let _ = s.update_connections();
+            Ok::<_, SetupError>(s)
+        };
+        let catch_up = if catch_up && T::SPEC.history > 0 {
+            Some(create(T::SPEC.max_subscriber_buffer)?)
+        } else {
+            None
+        };
+        let subscriber = create(T::SPEC.subscriber_buffer)?;
         let listener = event
             .listener_builder()
             .create()
@@ -417,6 +434,7 @@ impl<T: Topic> Input<T> {
         }
         Ok(Input {
             subscriber,
+            catch_up: RefCell::new(catch_up),
             listener,
             service,
             name,
@@ -441,7 +459,23 @@ impl<T: Topic> Input<T> {
     fn receive_from_shm(&self) -> Result<Option<T::Payload>, ReceiveError> {
         loop {
             let before = mono_ns();
-            match self.subscriber.receive() {
+            let from_catch_up = {
+                let c = self.catch_up.borrow();
+                match c.as_ref() {
+                    Some(s) => Some(s.receive()),
+                    None => None,
+                }
+            };
+            let received = match from_catch_up {
+                Some(Ok(None)) => {
+                    // The history is taken: everything newer is in the lasting subscriber too.
+                    self.catch_up.borrow_mut().take();
+                    continue;
+                }
+                Some(r) => r,
+                None => self.subscriber.receive(),
+            };
+            match received {
                 Ok(Some(sample)) => {
                     let value = *sample.payload();
                     drop(sample);

@@ -195,18 +195,13 @@ impl Stage {
     }
 
     /// A subscriber. A restarted stage's subscribers take the whole resend history of their
-    /// service at once (README "Recovery").
+    /// service first (README "Recovery").
     pub fn subscriber<T: Topic>(&self) -> Result<Input<T>, SetupError> {
-        let buffer = if self.is_successor() {
-            T::SPEC.max_subscriber_buffer
-        } else {
-            T::SPEC.subscriber_buffer
-        };
         let input = Input::new(
             &self.node,
             self.options.domain.as_str(),
             self.shared.clone(),
-            buffer,
+            self.is_successor(),
             true,
         )?;
         self.inputs.borrow_mut().push((
@@ -542,7 +537,7 @@ impl Stage {
             &self.node,
             self.options.domain.as_str(),
             Arc::new(Shared::default()),
-            HeartbeatTopic::SPEC.subscriber_buffer,
+            false,
             false,
         )
         .map_err(|e| ReceiveError::Receive {

@@ -71,6 +71,10 @@ pub struct RawSource {
     pub path: Option<PathBuf>,
     /// Replay: `csv`, `psins` or `kfgins` (default: from the file name).
     pub format: Option<String>,
+    /// Simulator: `stationary` (at rest at the site) or `road` (120 s at rest, then a drive:
+    /// accelerate, a right turn, a vibrating climb, brake; 220 s in all).
+    #[serde(default = "default_scenario")]
+    pub scenario: String,
     /// Simulator: `navigation`, `tactical`, `consumer` or `perfect`.
     #[serde(default = "default_grade")]
     pub grade: String,
@@ -95,6 +99,9 @@ pub struct RawSource {
     pub baro: Option<PathBuf>,
 }
 
+fn default_scenario() -> String {
+    "stationary".into()
+}
 fn default_grade() -> String {
     "navigation".into()
 }
@@ -248,6 +255,8 @@ pub struct StagePlan {
 pub enum SourcePlan {
     /// The simulator, stationary at the site.
     Sim {
+        /// `stationary` or `road`.
+        scenario: String,
         /// Preset grade.
         grade: String,
         /// Run length [s].
@@ -462,6 +471,13 @@ fn validate_source(s: &RawSource, origin: &str, base: &Path) -> Result<SourcePla
     let resolve = |p: &Path| resolve_path(p, base);
     let source = match s.kind.as_str() {
         "sim" => {
+            if !["stationary", "road"].contains(&s.scenario.as_str()) {
+                return Err(ConfigError::invalid(
+                    origin,
+                    "source.scenario",
+                    format!("unknown scenario {:?}: use stationary or road", s.scenario),
+                ));
+            }
             if !["navigation", "tactical", "consumer", "perfect"].contains(&s.grade.as_str()) {
                 return Err(ConfigError::invalid(
                     origin,
@@ -496,6 +512,7 @@ fn validate_source(s: &RawSource, origin: &str, base: &Path) -> Result<SourcePla
                 360.0,
             )?;
             SourcePlan::Sim {
+                scenario: s.scenario.clone(),
                 grade: s.grade.clone(),
                 duration_s: s.duration_s,
                 rate_hz: s.rate_hz,

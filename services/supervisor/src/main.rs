@@ -44,6 +44,11 @@ enum Command {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
     },
+    /// Soak test: the scenario once cleanly, then again and again with faults (SIGKILL, SIGSTOP
+    /// of random stages at seeded random moments); every faulted run must give the identical
+    /// solution.csv, lose nothing and leave nothing behind.
+    #[command(after_help = commands::soak::EXAMPLES)]
+    Soak(commands::soak::SoakArgs),
     /// Remove what dead runs left behind: the shared memory and iceoryx2 folders of every
     /// domain without a live process (a live run's are never touched).
     Clean {
@@ -93,6 +98,7 @@ fn main() -> ExitCode {
         }
     }
     let result: Result<(), Failure> = match cli.command {
+        Command::Soak(args) => commands::soak::soak(args),
         Command::Clean { dry_run } => {
             commands::clean(dry_run);
             Ok(())

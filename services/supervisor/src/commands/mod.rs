@@ -2,6 +2,7 @@
 
 pub mod calibrate;
 pub mod run;
+pub mod soak;
 
 /// Runs `ins clean`.
 pub fn clean(dry_run: bool) {

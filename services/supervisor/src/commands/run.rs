@@ -94,6 +94,52 @@ pub struct RunArgs {
     pub set: Vec<String>,
 }
 
+impl RunArgs {
+    /// The options as `ins run` takes them (without --out and --resume), for a child run.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut a = Vec::new();
+        let path = |p: &Path| absolute_path(p).display().to_string();
+        if let Some(l) = &self.launch {
+            a.push(path(l));
+        }
+        if let Some(i) = &self.imu {
+            a.extend(["--imu".into(), path(i)]);
+        }
+        if let Some(f) = self.imu_format {
+            a.extend(["--imu-format".into(), f.name().into()]);
+        }
+        for (flag, v) in [("--lat", self.lat), ("--lon", self.lon), ("--height", self.height)] {
+            if let Some(v) = v {
+                a.extend([flag.into(), v.to_string()]);
+            }
+        }
+        if let Some(v) = &self.initial_attitude {
+            a.extend(["--initial-attitude".into(), v.clone()]);
+        }
+        if let Some(v) = &self.initial_velocity {
+            a.extend(["--initial-velocity".into(), v.clone()]);
+        }
+        if let Some(b) = &self.baro {
+            a.extend(["--baro".into(), path(b)]);
+        }
+        if self.realtime {
+            a.push("--realtime".into());
+        }
+        for s in &self.set {
+            a.extend(["--set".into(), s.clone()]);
+        }
+        a
+    }
+}
+
+fn absolute_path(p: &Path) -> PathBuf {
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        std::env::current_dir().unwrap_or_default().join(p)
+    }
+}
+
 fn triple(text: &str, what: &str) -> Result<[f64; 3], String> {
     let v: Vec<&str> = text.split(',').collect();
     if v.len() != 3 {

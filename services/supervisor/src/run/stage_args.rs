@@ -36,13 +36,14 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
         "driver" => {
             match &plan.source {
                 SourcePlan::Sim {
+                    scenario,
                     grade,
                     duration_s,
                     rate_hz,
                     attitude_deg,
                     seed,
                 } => {
-                    a.extend(["--sim".into(), "stationary".into()]);
+                    a.extend(["--sim".into(), scenario.clone()]);
                     site(&mut a);
                     a.extend([
                         "--attitude".into(),
