@@ -663,6 +663,31 @@ impl FrameRatePredictor {
         self.len = 0;
     }
 
+    /// The longest lag it records increments for (the ring's size).
+    pub fn capacity(&self) -> usize {
+        self.ring.len()
+    }
+
+    /// The recorded increments, oldest first: the whole state besides the capacity, for a
+    /// checkpoint ([`FrameRatePredictor::from_recorded`] restores it bit-exactly).
+    pub fn recorded(&self) -> Vec<[f64; 3]> {
+        let cap = self.ring.len();
+        (0..self.len)
+            .map(|i| self.ring[(self.head + cap - self.len + i) % cap].into())
+            .collect()
+    }
+
+    /// A predictor for lags up to `lag` samples that has recorded `increments` (oldest first;
+    /// only the newest `lag` are kept): predicts exactly as the one they were taken from by
+    /// [`FrameRatePredictor::recorded`].
+    pub fn from_recorded(lag: usize, increments: &[[f64; 3]]) -> Self {
+        let mut p = FrameRatePredictor::new(lag);
+        for dv in increments {
+            p.push(Vector3::from(*dv));
+        }
+        p
+    }
+
     /// Increments recorded (at most the lag).
     pub fn len(&self) -> usize {
         self.len
@@ -692,5 +717,44 @@ impl FrameRatePredictor {
         // Mid-interval: half the last step's increment, as Strapdown extrapolates.
         dv += 0.5 * self.ring[(self.head + cap - 1) % cap];
         nav.frame_rate_predicted(&dv, (m as f64 + 0.5) * dt)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn predictor_restored_from_its_recorded_increments_predicts_bit_identically() {
+        let cfg = StrapdownConfig::default();
+        let init = InitialState {
+            t: 0.0,
+            lat: 0.8,
+            lon: 0.2,
+            h: 300.0,
+            v_enu: Vector3::new(12.0, -7.0, 0.3),
+            q_bn: UnitQuaternion::identity(),
+            wander_angle: 0.0,
+        };
+        let nav = NavigationUpdate::new(cfg, &init).unwrap();
+        let mut p = FrameRatePredictor::new(4);
+        for n in 0..7 {
+            let x = n as f64;
+            p.push(Vector3::new(0.01 * x, -0.02 / (x + 1.0), 0.049 + 1e-7 * x));
+            let back = FrameRatePredictor::from_recorded(4, &p.recorded());
+            assert_eq!(back.len(), p.len());
+            assert_eq!(back.capacity(), 4);
+            for since in 0..6 {
+                let (a, b) = (
+                    p.predict(&nav, since, 0.005),
+                    back.predict(&nav, since, 0.005),
+                );
+                for i in 0..3 {
+                    assert_eq!(a[i].to_bits(), b[i].to_bits(), "n {n} since {since}");
+                }
+            }
+        }
+        assert_eq!(p.recorded().len(), 4);
+        assert!(FrameRatePredictor::new(3).recorded().is_empty());
     }
 }

@@ -102,7 +102,7 @@ impl Default for StrapdownConfig {
 }
 
 /// Initial navigation solution.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct InitialState {
     /// Time [s].
     pub t: f64,
