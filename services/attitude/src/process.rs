@@ -4,15 +4,18 @@
 use std::time::{Duration, Instant};
 
 use clap::{Parser, ValueEnum};
+use ins_messages::StageId;
 use ins_messages::topics::{AttitudeTopic, CorrectedImuTopic, ModeCommandTopic, NavigationTopic};
-use ins_messages::{StageId, StageState};
 use ins_navmath::{ConingOrder, StrapdownConfig};
-use ins_runtime::{Flow, RunEnd, Stage, StageArgs};
-use ins_stagekit::{MechanizationArg, offer_own_history};
+use ins_runtime::{Flow, Input, Output, Restored, RunEnd, Stage, StageArgs, Wake};
+use ins_stagekit::{MechanizationArg, publish_checkpoint, start_up};
 
 pub use ins_stagekit::ProcessError;
 
-use crate::stage::{AttitudeOptions, AttitudeStage, Progress};
+use crate::stage::{
+    AttitudeCheckpoint, AttitudeOptions, AttitudeStage, CHECKPOINT_FORMAT, MAX_FEEDBACK_LAG,
+    Progress,
+};
 
 /// Coning/sculling order on the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -47,7 +50,9 @@ mechanization frame (ins/v1/attitude/state) for ins-navigation. It keeps its inp
 supervisor's Navigate command (ins/v1/supervisor/mode) and starts exactly at its first sample. \
 The frame rate ω_in^n of sample k comes from the navigation solution of sample k − L \
 (ins/v1/navigation/solution, --feedback-lag L), carried forward with the stage's own \
-increments; the stage waits for it, so the result does not depend on timing.\n\nExample:\n  \
+increments; the stage waits for it, so the result does not depend on timing. After every \
+checkpoint cut it publishes its whole state (ins/v1/supervisor/checkpoint); started with \
+--restore it resumes exactly there.\n\nExample:\n  \
 ins-attitude --domain lab --feedback-lag 16 --mechanization wander\n\n\
 Exit status: 0 end of stream or SIGINT/SIGTERM, 1 set-up or runtime error, 2 bad arguments."
 )]
@@ -55,8 +60,10 @@ pub struct Cli {
     /// Options common to all stages.
     #[command(flatten)]
     pub stage: StageArgs,
-    /// Frame-rate feedback lag L [samples] (≥ 1): sample k uses the solution of k − L.
-    #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u64).range(1..=4096))]
+    /// Frame-rate feedback lag L [samples] (1 ..= 64, bounded by the checkpoint's size):
+    /// sample k uses the solution of k − L. ins-navigation's --republish must be ≥ L.
+    #[arg(long, default_value_t = 16,
+          value_parser = clap::value_parser!(u64).range(1..=MAX_FEEDBACK_LAG as u64))]
     pub feedback_lag: u64,
     /// Mechanization frame (must match ins-navigation).
     #[arg(long, value_enum, default_value_t = MechanizationArg::Wander)]
@@ -64,16 +71,18 @@ pub struct Cli {
     /// Coning/sculling order.
     #[arg(long, value_enum, default_value_t = ConingArg::ThreeSample)]
     pub coning: ConingArg,
-    /// Longest wait for each input's publisher at start-up [ms].
+    /// Longest wait for each input's publisher at start-up, and of a restarted stage for its
+    /// consumers [ms].
     #[arg(long, default_value_t = 30_000)]
     pub connect_timeout_ms: u64,
     /// Longest wait for a needed navigation solution before the stage fails [ms].
     #[arg(long, default_value_t = 10_000)]
     pub feedback_timeout_ms: u64,
-    /// After a restart, longest wait for a previous output to resume from before starting
-    /// from the command's state at the first available sample [ms].
-    #[arg(long, default_value_t = 2_000)]
-    pub restore_timeout_ms: u64,
+    /// When the first sample available is later than the commanded start (a restarted stage
+    /// without a checkpoint whose upstream no longer has the samples from the start): longest
+    /// wait before starting from the command's state at that sample [ms].
+    #[arg(long, alias = "restore-timeout-ms", default_value_t = 2_000)]
+    pub start_timeout_ms: u64,
 }
 
 /// The feedback did not come in time.
@@ -90,55 +99,130 @@ pub struct FeedbackTimeout {
     pub timeout_ms: u64,
 }
 
+type HandlerError = Box<dyn std::error::Error + Send + Sync>;
+
 /// Runs the stage until the end of its IMU input or a termination signal.
 pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
-    let config = StrapdownConfig {
-        mechanization: cli.mechanization.into(),
-        coning: cli.coning.into(),
-        ..StrapdownConfig::default()
+    let opts = AttitudeOptions {
+        config: StrapdownConfig {
+            mechanization: cli.mechanization.into(),
+            coning: cli.coning.into(),
+            ..StrapdownConfig::default()
+        },
+        feedback_lag: cli.feedback_lag as usize,
+        ..AttitudeOptions::default()
     };
     let stage = Stage::new(cli.stage.init(StageId::Attitude))?;
     let output = stage.publisher::<AttitudeTopic>()?;
     let imu = stage.subscriber::<CorrectedImuTopic>()?;
     let commands = stage.subscriber::<ModeCommandTopic>()?;
     let navigation = stage.subscriber::<NavigationTopic>()?;
-    let connect = Duration::from_millis(cli.connect_timeout_ms);
-    imu.connect(connect)?;
-    commands.connect(connect)?;
-    navigation.connect(connect)?;
-    let mut logic = AttitudeStage::new(AttitudeOptions {
-        config,
-        feedback_lag: cli.feedback_lag as usize,
-        ..AttitudeOptions::default()
-    });
-    offer_own_history::<AttitudeTopic>(&stage, |s| logic.offer_restore(s))?;
-    stage.set_state(StageState::Ready);
+    let logic = start_up(
+        &stage,
+        CHECKPOINT_FORMAT,
+        |restored: Option<Restored<AttitudeCheckpoint>>| match restored {
+            Some(r) => Ok(AttitudeStage::from_checkpoint(opts, &r.state)?),
+            None => Ok(AttitudeStage::new(opts)),
+        },
+        &[&imu, &commands, &navigation],
+        &[&output],
+        Duration::from_millis(cli.connect_timeout_ms),
+    )?;
+    let mut runner = Runner {
+        cli,
+        stage: &stage,
+        output: &output,
+        imu: &imu,
+        commands: &commands,
+        navigation: &navigation,
+        logic,
+        waiting_since: None,
+        logged_too_large: false,
+    };
+    let end = stage.run(&[&imu, &commands, &navigation], |wake| runner.on_wake(wake))?;
+    Ok(end)
+}
 
-    let feedback_timeout = Duration::from_millis(cli.feedback_timeout_ms);
-    let restore_timeout = Duration::from_millis(cli.restore_timeout_ms);
-    let mut waiting_since: Option<Instant> = None;
-    let end = stage.run(&[&imu, &commands, &navigation], |wake| {
-        while let Some(cmd) = commands.receive()? {
-            logic.on_command(&cmd);
+/// The event loop's state.
+struct Runner<'a> {
+    cli: &'a Cli,
+    stage: &'a Stage,
+    output: &'a Output<AttitudeTopic>,
+    imu: &'a Input<CorrectedImuTopic>,
+    commands: &'a Input<ModeCommandTopic>,
+    navigation: &'a Input<NavigationTopic>,
+    logic: AttitudeStage,
+    waiting_since: Option<Instant>,
+    logged_too_large: bool,
+}
+
+impl Runner<'_> {
+    fn on_wake(&mut self, wake: Wake) -> Result<Flow, HandlerError> {
+        while let Some(cmd) = self.commands.receive()? {
+            self.logic.on_command(&cmd);
         }
-        let mut publish_error = None;
+        let (progress, published) = self.process_available()?;
+        if published > 0 {
+            self.output.wake()?;
+            self.waiting_since = None;
+        }
+        if wake.deadline {
+            // Hands the history to a late (restarted) navigation stage while no data flows.
+            self.output.update_connections();
+        }
+        match progress {
+            Progress::Finished => return Ok(Flow::Finish),
+            Progress::NeedFeedback { imu_seq, needs } => {
+                let since = *self.waiting_since.get_or_insert_with(Instant::now);
+                if since.elapsed() >= Duration::from_millis(self.cli.feedback_timeout_ms) {
+                    return Err(Box::new(FeedbackTimeout {
+                        imu_seq,
+                        needs,
+                        timeout_ms: self.cli.feedback_timeout_ms,
+                    }));
+                }
+            }
+            Progress::NeedStart { imu_seq } => {
+                let since = *self.waiting_since.get_or_insert_with(Instant::now);
+                let bound = Duration::from_millis(self.cli.start_timeout_ms);
+                if since.elapsed() >= bound {
+                    tracing::warn!(
+                        imu_seq,
+                        "the samples from the commanded start are gone (none came within \
+                         {bound:?}): starting from the Navigate command's state at sample \
+                         {imu_seq}"
+                    );
+                    self.logic.start_at_first_sample();
+                    self.waiting_since = None;
+                }
+            }
+            Progress::Waiting | Progress::Cut { .. } => self.waiting_since = None,
+        }
+        Ok(Flow::Continue)
+    }
+
+    /// Takes the inputs and processes until the IMU input is empty (or the buffer full and
+    /// stuck), publishing the checkpoint at every cut; returns the progress and the samples
+    /// published (not yet woken).
+    fn process_available(&mut self) -> Result<(Progress, u64), HandlerError> {
         let mut published = 0u64;
-        let progress = loop {
-            while let Some(sol) = navigation.receive()? {
-                logic.on_navigation(&sol);
+        loop {
+            while let Some(sol) = self.navigation.receive()? {
+                self.logic.on_navigation(&sol);
             }
             let mut input_empty = false;
-            while logic.can_accept_imu() {
-                match imu.receive()? {
-                    Some(s) => logic.push_imu(s),
+            while self.logic.can_accept_imu() {
+                match self.imu.receive()? {
+                    Some(s) => self.logic.push_imu(s),
                     None => {
                         input_empty = true;
                         break;
                     }
                 }
             }
-            let before = published;
-            let p = logic.process(&mut |a| {
+            let mut publish_error = None;
+            let output = self.output;
+            let p = self.logic.process(&mut |a| {
                 if publish_error.is_none() {
                     match output.publish_without_wake(*a) {
                         Ok(()) => published += 1,
@@ -146,52 +230,32 @@ pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
                     }
                 }
             })?;
+            for _ in 0..self.logic.take_errors() {
+                self.stage.count_error();
+            }
+            let excluded = self.logic.take_excluded();
+            if excluded > 0 {
+                self.stage.count_excluded(excluded);
+            }
+            if let Some(e) = publish_error {
+                return Err(e.into());
+            }
+            if let Progress::Cut { input } = p {
+                // Before anything more is taken from the inputs.
+                publish_checkpoint(
+                    self.stage,
+                    self.imu,
+                    &input,
+                    CHECKPOINT_FORMAT,
+                    &self.logic.checkpoint(),
+                    &mut self.logged_too_large,
+                )?;
+                continue;
+            }
             // Go on while the buffer was the limit and processing made room.
-            if input_empty || p == Progress::Finished || published == before {
-                break p;
+            if input_empty || p == Progress::Finished || !self.logic.can_accept_imu() {
+                return Ok((p, published));
             }
-        };
-        for _ in 0..logic.take_errors() {
-            stage.count_error();
         }
-        if published > 0 {
-            output.wake()?;
-            waiting_since = None;
-        }
-        if let Some(e) = publish_error {
-            return Err(e.into());
-        }
-        if wake.deadline {
-            // Hands the history to a late (restarted) navigation stage while no data flows.
-            output.update_connections();
-        }
-        match progress {
-            Progress::Finished => return Ok(Flow::Finish),
-            Progress::NeedFeedback { imu_seq, needs } => {
-                let since = *waiting_since.get_or_insert_with(Instant::now);
-                if since.elapsed() >= feedback_timeout {
-                    return Err(Box::new(FeedbackTimeout {
-                        imu_seq,
-                        needs,
-                        timeout_ms: cli.feedback_timeout_ms,
-                    }));
-                }
-            }
-            Progress::NeedRestore { imu_seq } => {
-                let since = *waiting_since.get_or_insert_with(Instant::now);
-                if since.elapsed() >= restore_timeout {
-                    tracing::warn!(
-                        imu_seq,
-                        "nothing to resume from within {restore_timeout:?}: starting from the \
-                         Navigate command's state at sample {imu_seq}"
-                    );
-                    logic.start_without_restore();
-                    waiting_since = None;
-                }
-            }
-            Progress::Waiting => waiting_since = None,
-        }
-        Ok(Flow::Continue)
-    })?;
-    Ok(end)
+    }
 }

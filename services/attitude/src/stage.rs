@@ -10,30 +10,53 @@
 //!   compensated with the stage's own Δv_sf^n since that state
 //!   ([`ins_navmath::FrameRatePredictor`]), which the lagged-feedback test of `ins-navmath`
 //!   shows is needed for the road vehicle to stay within 1 m.
-//! - On a restart (the mode in force is Navigate but the first sample is later than s) it
-//!   resumes from its own last `AttitudeSample`, or else from the attitude of the last
-//!   `NavSolution`, skipping the samples already covered.
+//! - Checkpoints: [`AttitudeStage::process`] stops right after a sample flagged `HEADER_CUT`
+//!   (which it passes on in its output) with [`Progress::Cut`]; the process then publishes
+//!   [`AttitudeStage::checkpoint`], the whole state: the attitude half, the frame-rate
+//!   predictor, the feedback entries still needed (the latest one ≤ k + 1 − L and all newer
+//!   ones), the initial navigation state, the start. A successor resumes exactly there with
+//!   [`AttitudeStage::from_checkpoint`] and the samples after k.
+//! - A fresh successor (no checkpoint) starts again at s and recomputes exactly; only if the
+//!   samples from s are gone (the first one is later) does the process, after a bound, start
+//!   from the command's state at the first available sample
+//!   ([`AttitudeStage::start_at_first_sample`]).
 
 use std::collections::VecDeque;
 
 use ins_messages::{
-    AttitudeSample, CorrectedImu, HEADER_END_OF_STREAM, HEADER_STREAM_ERROR, Header, IMU_INVALID,
-    Mode, ModeCommand, NavSolution,
+    AttitudeSample, CorrectedImu, HEADER_CUT, HEADER_END_OF_STREAM, HEADER_STREAM_ERROR, Header,
+    IMU_INVALID, Mode, ModeCommand, NavSolution,
 };
-use ins_navmath::{AttitudeUpdate, FrameRatePredictor, NavigationUpdate, StrapdownConfig};
+use ins_navmath::{
+    AttitudeState, AttitudeUpdate, FrameRatePredictor, NavigationState, NavigationUpdate,
+    StrapdownConfig,
+};
 pub use ins_stagekit::StageError;
-use ins_stagekit::{NavigateStart as Start, quat};
+use ins_stagekit::{NavigateStart as Start, is_cut};
 use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+/// Version of the state format of [`AttitudeCheckpoint`].
+pub const CHECKPOINT_FORMAT: u32 = 1;
+
+/// The largest feedback lag: the checkpoint holds up to L feedback entries and L increments,
+/// and must fit into `ins_messages::CHECKPOINT_BYTES` (about 11 KiB at this lag).
+pub const MAX_FEEDBACK_LAG: usize = 64;
 
 /// Options of the stage logic.
 #[derive(Debug, Clone, Copy)]
 pub struct AttitudeOptions {
     /// Mechanization frame and coning order (the rest is used for the frame rate).
     pub config: StrapdownConfig,
-    /// Frame-rate feedback lag L [samples], at least 1.
+    /// Frame-rate feedback lag L [samples], 1 ..= [`MAX_FEEDBACK_LAG`].
     pub feedback_lag: usize,
-    /// Corrected samples kept before the Navigate command and while waiting for feedback.
+    /// Corrected samples kept before the Navigate command (a window over the newest).
     pub buffer_capacity: usize,
+    /// Corrected samples kept once the Navigate command is known (while waiting for
+    /// feedback). Samples buffered but not processed are not part of a checkpoint: they must
+    /// still be in upstream's resend history (4096 samples) when a successor resumes, so this
+    /// stays well below it.
+    pub running_capacity: usize,
 }
 
 impl Default for AttitudeOptions {
@@ -45,12 +68,13 @@ impl Default for AttitudeOptions {
             },
             feedback_lag: 16,
             buffer_capacity: 16384,
+            running_capacity: 2048,
         }
     }
 }
 
 /// What the stage waits for after [`AttitudeStage::process`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Progress {
     /// Nothing to do until more input (or the Navigate command) arrives.
     Waiting,
@@ -61,15 +85,51 @@ pub enum Progress {
         /// The solution it needs.
         needs: u64,
     },
-    /// The first sample is later than the commanded start: a restarted stage waiting for a
-    /// previous attitude or navigation solution to resume from. The process gives up after a
-    /// bound with [`AttitudeStage::start_without_restore`].
-    NeedRestore {
+    /// The first sample is later than the commanded start: the samples from the start are no
+    /// longer available (a restarted stage without a checkpoint). The process gives up after
+    /// a bound with [`AttitudeStage::start_at_first_sample`].
+    NeedStart {
         /// The first sample available.
         imu_seq: u64,
     },
+    /// The cut sample with this header (of the corrected IMU input) was just handled (and its
+    /// output handed out): publish [`AttitudeStage::checkpoint`] now, then call `process`
+    /// again.
+    Cut {
+        /// The header of the input sample.
+        input: Header,
+    },
     /// The end of the IMU stream was handled; the end-of-stream sample was handed out.
     Finished,
+}
+
+/// The whole state of an [`AttitudeStage`] after a sample, for its checkpoint (bincode, f64
+/// bit-exact). Buffered, not yet processed IMU samples are not part of it: they come again
+/// from upstream's history.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AttitudeCheckpoint {
+    /// The options that change the result, checked on restore.
+    feedback_lag: u32,
+    /// Mechanization and coning order (their `Debug` names), checked on restore.
+    config: String,
+    /// The Navigate start.
+    start: Option<Start>,
+    /// The attitude half, once started.
+    attitude: Option<AttitudeState>,
+    /// The initial navigation state (the feedback of the first L samples).
+    initial_nav: Option<NavigationState>,
+    /// Feedback entries still needed: the latest one ≤ k + 1 − L and all newer ones.
+    feedback: Vec<(u64, NavigationState)>,
+    /// The frame-rate predictor's increments, oldest first.
+    predictor: Vec<[f64; 3]>,
+    /// The last sample published.
+    last_published: Option<u64>,
+    /// The supervisor said no navigation will come.
+    no_navigation: bool,
+    /// A bad IMU sample was logged.
+    logged_bad_sample: bool,
+    /// A bad feedback solution was logged.
+    logged_bad_feedback: bool,
 }
 
 /// The attitude stage: a plain struct fed with the inputs' samples.
@@ -84,12 +144,10 @@ pub struct AttitudeStage {
     feedback_capacity: usize,
     predictor: FrameRatePredictor,
     last_published: Option<u64>,
-    restored: bool,
     /// The supervisor said (Idle or Fault before Navigate) that no navigation will come.
     no_navigation: bool,
-    restore_att: Option<AttitudeSample>,
-    restore_nav: Option<NavSolution>,
     errors: u64,
+    excluded: u64,
     logged_bad_sample: bool,
     logged_bad_feedback: bool,
 }
@@ -98,11 +156,14 @@ fn seconds(ns: i64) -> f64 {
     ns as f64 * 1e-9
 }
 
+fn config_tag(c: &StrapdownConfig) -> String {
+    format!("{:?} {:?}", c.mechanization, c.coning)
+}
+
 impl AttitudeStage {
     /// A stage that has seen nothing yet.
     pub fn new(opts: AttitudeOptions) -> Self {
         let lag = opts.feedback_lag.max(1);
-        let feedback_capacity = 2 * lag + 64;
         AttitudeStage {
             opts: AttitudeOptions {
                 feedback_lag: lag,
@@ -112,17 +173,91 @@ impl AttitudeStage {
             start: None,
             att: None,
             initial_nav: None,
-            feedback: VecDeque::with_capacity(feedback_capacity + 1),
-            feedback_capacity,
+            feedback: VecDeque::with_capacity(2 * lag + 64),
+            // Never reached in practice (the entries newer than needed are those the
+            // navigation computed ahead of this stage); large enough that a successor's
+            // backlog from navigation's history never pushes out an entry still needed.
+            feedback_capacity: ins_messages::topics::RESEND_HISTORY + 2 * lag + 64,
             predictor: FrameRatePredictor::new(lag),
             last_published: None,
-            restored: false,
             no_navigation: false,
-            restore_att: None,
-            restore_nav: None,
             errors: 0,
+            excluded: 0,
             logged_bad_sample: false,
             logged_bad_feedback: false,
+        }
+    }
+
+    /// A stage resuming from its predecessor's checkpoint (taken with the same options).
+    pub fn from_checkpoint(
+        opts: AttitudeOptions,
+        cp: &AttitudeCheckpoint,
+    ) -> Result<Self, StageError> {
+        let mut st = AttitudeStage::new(opts);
+        let lag = st.opts.feedback_lag;
+        if cp.feedback_lag as usize != lag {
+            return Err(StageError::CheckpointMismatch {
+                option: "--feedback-lag",
+                found: cp.feedback_lag.to_string(),
+                expected: lag.to_string(),
+            });
+        }
+        let config = st.opts.config;
+        if cp.config != config_tag(&config) {
+            return Err(StageError::CheckpointMismatch {
+                option: "the mechanization and coning order",
+                found: cp.config.clone(),
+                expected: config_tag(&config),
+            });
+        }
+        st.start = cp.start;
+        st.att = cp
+            .attitude
+            .map(|a| AttitudeUpdate::from_state(config.coning, a));
+        st.initial_nav = cp
+            .initial_nav
+            .map(|n| NavigationUpdate::from_state(config, n));
+        st.feedback = cp
+            .feedback
+            .iter()
+            .map(|(j, n)| (*j, NavigationUpdate::from_state(config, *n)))
+            .collect();
+        st.predictor = FrameRatePredictor::from_recorded(lag, &cp.predictor);
+        st.last_published = cp.last_published;
+        st.no_navigation = cp.no_navigation;
+        st.logged_bad_sample = cp.logged_bad_sample;
+        st.logged_bad_feedback = cp.logged_bad_feedback;
+        Ok(st)
+    }
+
+    /// The whole state for a checkpoint after the last sample handled.
+    pub fn checkpoint(&self) -> AttitudeCheckpoint {
+        // The next sample k ≥ last + 1 drops every entry followed by one ≤ k − L: keep the
+        // latest one ≤ last + 1 − L and the newer ones.
+        let mut first = 0;
+        if let Some(l) = self.last_published {
+            let target = (l + 1).saturating_sub(self.opts.feedback_lag as u64);
+            while first + 1 < self.feedback.len() && self.feedback[first + 1].0 <= target {
+                first += 1;
+            }
+        }
+        AttitudeCheckpoint {
+            feedback_lag: self.opts.feedback_lag as u32,
+            config: config_tag(&self.opts.config),
+            start: self.start,
+            attitude: self.att.as_ref().map(|a| *a.state()),
+            initial_nav: self.initial_nav.as_ref().map(|n| *n.state()),
+            feedback: self
+                .feedback
+                .iter()
+                .skip(first)
+                .map(|(j, n)| (*j, *n.state()))
+                .collect(),
+            predictor: self.predictor.recorded(),
+            last_published: self.last_published,
+            no_navigation: self.no_navigation,
+            logged_bad_sample: self.logged_bad_sample,
+            logged_bad_feedback: self.logged_bad_feedback,
         }
     }
 
@@ -132,12 +267,16 @@ impl AttitudeStage {
     /// is discarded when it is full. That loses nothing, since navigation starts after the
     /// sample the alignment has reached, and the alignment is never further behind this stage
     /// than the queues between them (about a thousand samples). Holding the samples instead
-    /// would stop the lossless chain before the alignment could reach its end.
+    /// would stop the lossless chain before the alignment could reach its end. Once the
+    /// command is known the buffer holds at most `running_capacity` samples.
     pub fn can_accept_imu(&mut self) -> bool {
-        if self.start.is_none() && self.imu.len() >= self.opts.buffer_capacity {
-            self.imu.pop_front();
+        if self.start.is_none() {
+            if self.imu.len() >= self.opts.buffer_capacity {
+                self.imu.pop_front();
+            }
+            return self.imu.len() < self.opts.buffer_capacity;
         }
-        self.imu.len() < self.opts.buffer_capacity
+        self.imu.len() < self.opts.running_capacity
     }
 
     /// Buffers a corrected IMU sample.
@@ -159,10 +298,17 @@ impl AttitudeStage {
         }
     }
 
-    /// Takes a navigation solution (the feedback; also what a restarted stage resumes from
-    /// when its own last sample is gone).
+    /// Takes a navigation solution (the feedback). One at or below the newest kept (a
+    /// restarted navigation stage repeating itself) is dropped.
     pub fn on_navigation(&mut self, sol: &NavSolution) {
         if sol.header.is_end_of_stream() {
+            return;
+        }
+        if self
+            .feedback
+            .back()
+            .is_some_and(|(s, _)| *s >= sol.header.imu_seq)
+        {
             return;
         }
         let Some(st) = ins_stagekit::state::decode(sol) else {
@@ -177,17 +323,6 @@ impl AttitudeStage {
             }
             return;
         };
-        if self.att.is_none() {
-            self.restore_nav = Some(*sol);
-        }
-        if self
-            .feedback
-            .back()
-            .is_some_and(|(s, _)| *s >= sol.header.imu_seq)
-        {
-            // A restarted navigation stage repeating itself: keep the order.
-            self.feedback.clear();
-        }
         if self.feedback.len() >= self.feedback_capacity {
             self.feedback.pop_front();
         }
@@ -197,16 +332,9 @@ impl AttitudeStage {
         ));
     }
 
-    /// Offers this stage's own last output from a previous instance (history of its topic).
-    pub fn offer_restore(&mut self, s: AttitudeSample) {
-        if !s.header.is_end_of_stream() {
-            self.restore_att = Some(s);
-        }
-    }
-
     /// Starts from the command's state at the first available sample although it is later
-    /// than the commanded start (nothing to resume from came).
-    pub fn start_without_restore(&mut self) {
+    /// than the commanded start (the samples from the start are gone).
+    pub fn start_at_first_sample(&mut self) {
         if let (Some(start), Some(first)) = (self.start.as_mut(), self.imu.front()) {
             start.imu_seq = first.header.imu_seq;
         }
@@ -215,6 +343,12 @@ impl AttitudeStage {
     /// Errors counted since the last call (invalid samples, unusable feedback).
     pub fn take_errors(&mut self) -> u64 {
         std::mem::take(&mut self.errors)
+    }
+
+    /// IMU samples received but not reflected in the output (invalid, or the step failed)
+    /// since the last call.
+    pub fn take_excluded(&mut self) -> u64 {
+        std::mem::take(&mut self.excluded)
     }
 
     /// The attitude half, once started.
@@ -227,67 +361,29 @@ impl AttitudeStage {
         self.last_published
     }
 
-    fn begin(&mut self, s: &CorrectedImu, start: Start) -> Result<Option<Progress>, StageError> {
-        let k = s.header.imu_seq;
+    fn begin(&mut self, s: &CorrectedImu, start: Start) -> Result<(), StageError> {
         let t0 = seconds(s.header.sensor_time_ns) - s.dt;
-        if k == start.imu_seq {
-            let mut init = start.init;
-            init.t = t0;
-            let nav = NavigationUpdate::new(self.opts.config, &init).map_err(|source| {
-                StageError::BadInitialState {
-                    command_id: start.command_id,
-                    imu_seq: start.imu_seq,
-                    source,
-                }
-            })?;
-            let q = NavigationUpdate::initial_attitude(&self.opts.config, &init);
-            self.att = Some(AttitudeUpdate::new(self.opts.config.coning, t0, &q));
-            self.initial_nav = Some(nav);
-            return Ok(None);
-        }
-        // Restarted: resume from our own last sample, else from the navigation solution.
-        let coning = self.opts.config.coning;
-        if let Some(a) = self
-            .restore_att
-            .filter(|a| a.header.imu_seq >= start.imu_seq)
-        {
-            self.att = Some(AttitudeUpdate::new(
-                coning,
-                seconds(a.header.sensor_time_ns),
-                &quat(&a.q_bn),
-            ));
-            self.last_published = Some(a.header.imu_seq);
-        } else if let Some(sol) = self
-            .restore_nav
-            .filter(|n| n.header.imu_seq >= start.imu_seq)
-        {
-            let st = ins_stagekit::state::decode(&sol).expect("checked when received");
-            let nav = NavigationUpdate::from_state(self.opts.config, st);
-            let q = nav.attitude_to_nav_frame(&quat(&sol.q_bn));
-            self.att = Some(AttitudeUpdate::new(
-                coning,
-                seconds(sol.header.sensor_time_ns),
-                &q,
-            ));
-            self.last_published = Some(sol.header.imu_seq);
-        } else {
-            return Ok(Some(Progress::NeedRestore { imu_seq: k }));
-        }
-        self.restored = true;
-        tracing::info!(
-            resumed_after = self.last_published,
-            "attitude resumed from the previous instance's last output"
-        );
-        Ok(None)
+        let mut init = start.init;
+        init.t = t0;
+        let nav = NavigationUpdate::new(self.opts.config, &init).map_err(|source| {
+            StageError::BadInitialState {
+                command_id: start.command_id,
+                imu_seq: start.imu_seq,
+                source,
+            }
+        })?;
+        let q = NavigationUpdate::initial_attitude(&self.opts.config, &init);
+        self.att = Some(AttitudeUpdate::new(self.opts.config.coning, t0, &q));
+        self.initial_nav = Some(nav);
+        Ok(())
     }
 
     /// Processes every buffered sample it can, handing each attitude sample (and finally the
-    /// end-of-stream sample) to `out`.
+    /// end-of-stream sample) to `out`; stops right after a cut sample ([`Progress::Cut`]).
     pub fn process(
         &mut self,
         out: &mut dyn FnMut(&AttitudeSample),
     ) -> Result<Progress, StageError> {
-        let lag = self.opts.feedback_lag as u64;
         if self.start.is_none()
             && self.no_navigation
             && self.imu.back().is_some_and(|s| s.header.is_end_of_stream())
@@ -300,22 +396,7 @@ impl AttitudeStage {
             let k = s.header.imu_seq;
             if s.header.is_end_of_stream() {
                 self.imu.pop_front();
-                let eos = AttitudeSample {
-                    header: Header {
-                        imu_seq: k,
-                        sensor_time_ns: s.header.sensor_time_ns,
-                        origin_mono_ns: s.header.origin_mono_ns,
-                        flags: HEADER_END_OF_STREAM | (s.header.flags & HEADER_STREAM_ERROR),
-                        ..Header::default()
-                    },
-                    mode: if self.att.is_some() {
-                        Mode::Navigate as u32
-                    } else {
-                        Mode::Idle as u32
-                    },
-                    ..AttitudeSample::default()
-                };
-                out(&eos);
+                out(&self.end_of_stream(&s));
                 return Ok(Progress::Finished);
             }
             let Some(start) = self.start else {
@@ -323,81 +404,122 @@ impl AttitudeStage {
             };
             if k < start.imu_seq || self.last_published.is_some_and(|l| k <= l) {
                 self.imu.pop_front();
+                if k < start.imu_seq && is_cut(&s.header) {
+                    // Nothing to navigate yet, but a checkpoint on the common cut.
+                    return Ok(Progress::Cut { input: s.header });
+                }
                 continue;
             }
             if self.att.is_none() {
-                if let Some(p) = self.begin(&s, start)? {
-                    return Ok(p);
+                if k > start.imu_seq {
+                    return Ok(Progress::NeedStart { imu_seq: k });
                 }
-                continue;
+                self.begin(&s, start)?;
             }
-            // The navigation state to take ω_in^n from, and the samples since it.
-            let initial_phase = !self.restored && k < start.imu_seq + lag;
-            let (src, since) = if initial_phase {
-                (
-                    self.initial_nav.as_ref().expect("set at the start"),
-                    (k - start.imu_seq) as usize,
-                )
-            } else {
-                let target = k.saturating_sub(lag);
-                // A gap of L samples or more: the solution of k − L can never come.
-                let needed = self.last_published.map_or(target, |l| target.min(l));
-                match self.feedback.back() {
-                    Some((newest, _)) if *newest >= needed => {}
-                    _ => {
-                        return Ok(Progress::NeedFeedback {
-                            imu_seq: k,
-                            needs: needed,
-                        });
-                    }
-                }
-                while self.feedback.len() >= 2 && self.feedback[1].0 <= target {
-                    self.feedback.pop_front();
-                }
-                let (j, nav) = &self.feedback[0];
-                (nav, (k - 1).saturating_sub(*j) as usize)
+            let omega = match self.frame_rate(&s, start) {
+                Ok(omega) => omega,
+                Err(wait) => return Ok(wait),
             };
-            if self.last_published.is_some_and(|l| k > l + 1) {
-                // A gap: the recorded increments no longer line up with sample counts.
-                self.predictor.clear();
-            }
-            let omega = self.predictor.predict(src, since, s.dt);
             self.imu.pop_front();
-            let att = self.att.as_mut().expect("started above");
-            let result = if s.status & IMU_INVALID != 0 {
-                Err("the IMU flagged the sample invalid".to_string())
-            } else {
-                att.step(Vector3::from(s.dtheta), Vector3::from(s.dv), s.dt, omega)
-                    .map_err(|e| e.to_string())
-            };
-            let dv_sf_n = match result {
-                Ok(dv) => dv,
-                Err(why) => {
-                    self.errors += 1;
-                    if !self.logged_bad_sample {
-                        self.logged_bad_sample = true;
-                        tracing::warn!(imu_seq = k, "IMU sample skipped: {why} (logged once)");
-                    }
-                    continue;
-                }
-            };
-            self.predictor.push(dv_sf_n);
-            self.last_published = Some(k);
-            let q = att.q_bn();
-            out(&AttitudeSample {
-                header: Header {
-                    imu_seq: k,
-                    sensor_time_ns: s.header.sensor_time_ns,
-                    origin_mono_ns: s.header.origin_mono_ns,
-                    ..Header::default()
-                },
-                q_bn: [q.w, q.i, q.j, q.k],
-                dv_n: dv_sf_n.into(),
-                dt: s.dt,
-                mode: Mode::Navigate as u32,
-                reserved: 0,
-            });
+            if let Some(a) = self.step(&s, omega) {
+                out(&a);
+            }
+            if is_cut(&s.header) {
+                return Ok(Progress::Cut { input: s.header });
+            }
         }
         Ok(Progress::Waiting)
+    }
+
+    /// ω_in^n for sample `s`: from the initial state for the first L samples, else from the
+    /// latest feedback ≤ k − L (or what to wait for).
+    fn frame_rate(&mut self, s: &CorrectedImu, start: Start) -> Result<Vector3<f64>, Progress> {
+        let k = s.header.imu_seq;
+        let lag = self.opts.feedback_lag as u64;
+        let (src, since) = if k < start.imu_seq + lag {
+            (
+                self.initial_nav.as_ref().expect("set at the start"),
+                (k - start.imu_seq) as usize,
+            )
+        } else {
+            let target = k.saturating_sub(lag);
+            // A gap of L samples or more: the solution of k − L can never come.
+            let needed = self.last_published.map_or(target, |l| target.min(l));
+            if self.feedback.back().is_none_or(|(n, _)| *n < needed) {
+                return Err(Progress::NeedFeedback {
+                    imu_seq: k,
+                    needs: needed,
+                });
+            }
+            while self.feedback.len() >= 2 && self.feedback[1].0 <= target {
+                self.feedback.pop_front();
+            }
+            let (j, nav) = &self.feedback[0];
+            (nav, (k - 1).saturating_sub(*j) as usize)
+        };
+        if self.last_published.is_some_and(|l| k > l + 1) {
+            // A gap: the recorded increments no longer line up with sample counts.
+            self.predictor.clear();
+        }
+        Ok(self.predictor.predict(src, since, s.dt))
+    }
+
+    /// One attitude update; `None` (counted) when the sample is invalid or the step fails.
+    fn step(&mut self, s: &CorrectedImu, omega: Vector3<f64>) -> Option<AttitudeSample> {
+        let k = s.header.imu_seq;
+        let att = self.att.as_mut().expect("started");
+        let result = if s.status & IMU_INVALID != 0 {
+            Err("the IMU flagged the sample invalid".to_string())
+        } else {
+            att.step(Vector3::from(s.dtheta), Vector3::from(s.dv), s.dt, omega)
+                .map_err(|e| e.to_string())
+        };
+        let dv_sf_n = match result {
+            Ok(dv) => dv,
+            Err(why) => {
+                self.errors += 1;
+                self.excluded += 1;
+                if !self.logged_bad_sample {
+                    self.logged_bad_sample = true;
+                    tracing::warn!(imu_seq = k, "IMU sample skipped: {why} (logged once)");
+                }
+                return None;
+            }
+        };
+        self.predictor.push(dv_sf_n);
+        self.last_published = Some(k);
+        let q = att.q_bn();
+        Some(AttitudeSample {
+            header: Header {
+                imu_seq: k,
+                sensor_time_ns: s.header.sensor_time_ns,
+                origin_mono_ns: s.header.origin_mono_ns,
+                flags: s.header.flags & HEADER_CUT,
+                ..Header::default()
+            },
+            q_bn: [q.w, q.i, q.j, q.k],
+            dv_n: dv_sf_n.into(),
+            dt: s.dt,
+            mode: Mode::Navigate as u32,
+            reserved: 0,
+        })
+    }
+
+    fn end_of_stream(&self, s: &CorrectedImu) -> AttitudeSample {
+        AttitudeSample {
+            header: Header {
+                imu_seq: s.header.imu_seq,
+                sensor_time_ns: s.header.sensor_time_ns,
+                origin_mono_ns: s.header.origin_mono_ns,
+                flags: HEADER_END_OF_STREAM | (s.header.flags & HEADER_STREAM_ERROR),
+                ..Header::default()
+            },
+            mode: if self.att.is_some() {
+                Mode::Navigate as u32
+            } else {
+                Mode::Idle as u32
+            },
+            ..AttitudeSample::default()
+        }
     }
 }

@@ -1,6 +1,7 @@
 //! The attitude stage logic without IPC: buffering until the start sample, the choice of the
-//! lagged feedback, end of stream, restart; and the closed loop attitude → navigation →
-//! feedback on error-free stationary data.
+//! lagged feedback, end of stream, a start without the samples from the commanded one; and
+//! the closed loop attitude → navigation → feedback on error-free stationary data. (Restores
+//! from checkpoints: `recovery.rs`.)
 
 use ins_attitude::{AttitudeOptions, AttitudeStage, Progress};
 use ins_messages::{
@@ -218,32 +219,37 @@ fn end_of_stream_is_passed_on_also_before_navigate() {
 }
 
 #[test]
-fn restart_resumes_from_the_own_last_sample_and_skips_what_it_covered() {
-    let mut att = AttitudeStage::new(AttitudeOptions::default());
-    att.on_command(&command(0));
-    for k in 0..10 {
-        att.push_imu(imu(k));
-    }
-    let (out, _) = run(&mut att);
-    // The restarted instance: the command in force, its predecessor's sample 7, samples 6 … .
+fn without_the_samples_from_the_start_it_starts_from_the_command_at_the_first_one() {
+    // A restarted stage without a checkpoint whose upstream no longer has samples 0 … 5.
     let mut re = AttitudeStage::new(AttitudeOptions::default());
     re.on_command(&command(0));
     for k in 6..12 {
         re.push_imu(imu(k));
     }
-    assert_eq!(run(&mut re).1, Progress::NeedRestore { imu_seq: 6 });
-    re.offer_restore(out[7]);
-    // The live navigation stage's last solution (its history) is the feedback.
-    let mut nav = NavigationStage::new(NavigationOptions::default());
-    nav.on_command(&command(0));
-    let sols = navigate(&mut nav, &out[..8]);
-    re.on_navigation(&sols[7]);
-    let (after, _) = run(&mut re);
-    assert_eq!(after[0].header.imu_seq, 8);
-    // Stationary: the attitude it continues with is the one it had (to rounding).
-    for (a, b) in after[0].q_bn.iter().zip(out[8].q_bn.iter()) {
-        assert!((a - b).abs() < 1e-9);
+    let (out, p) = run(&mut re);
+    assert!(out.is_empty());
+    assert_eq!(p, Progress::NeedStart { imu_seq: 6 });
+    re.start_at_first_sample();
+    let (out, p) = run(&mut re);
+    // From the command's state at sample 6, with the initial state as the feedback of the
+    // first L samples.
+    assert_eq!(out.len(), 6);
+    assert_eq!(out[0].header.imu_seq, 6);
+    assert_eq!(p, Progress::Waiting);
+    let q0 = command(0).q_bn;
+    for (a, b) in out[0].q_bn.iter().zip(q0.iter()) {
+        assert!((a - b).abs() < 1e-6);
     }
+    // An invalid sample is skipped, counted as an error and as excluded.
+    let mut bad = imu(12);
+    bad.status = ins_messages::IMU_INVALID;
+    re.push_imu(bad);
+    re.push_imu(imu(13));
+    let (out, _) = run(&mut re);
+    assert_eq!(out.len(), 1);
+    assert_eq!(out[0].header.imu_seq, 13);
+    assert_eq!(re.take_excluded(), 1);
+    assert_eq!(re.take_errors(), 1);
 }
 
 /// Error-free stationary increments through attitude → navigation with the lagged feedback

@@ -7,12 +7,17 @@ use clap::Parser;
 use ins_messages::StageId;
 use ins_messages::topics::{AttitudeTopic, HeightAidingTopic, ModeCommandTopic, NavigationTopic};
 use ins_navmath::StrapdownConfig;
-use ins_runtime::{Flow, Input, RunEnd, Stage, StageArgs, Wakeable};
-use ins_stagekit::{MechanizationArg, offer_own_history};
+use ins_runtime::{
+    Flow, Input, InputPosition, Output, Restored, RunEnd, Stage, StageArgs, Wake, Wakeable,
+};
+use ins_stagekit::{Connect, MechanizationArg, publish_checkpoint, start_up};
 
 pub use ins_stagekit::ProcessError;
 
-use crate::stage::{NavigationOptions, NavigationStage, Progress};
+use crate::stage::{
+    CHECKPOINT_FORMAT, MAX_REPUBLISH, NavigationCheckpoint, NavigationOptions, NavigationStage,
+    Progress,
+};
 
 /// Command line of `ins-navigation`.
 #[derive(Debug, Parser)]
@@ -24,7 +29,9 @@ stage's specific-force increments (ins/v1/attitude/state), adding gravity and Co
 publishes a navigation solution (ins/v1/navigation/solution) for every attitude sample, with the \
 frame rate the attitude stage feeds back. It starts at the supervisor's Navigate command \
 (ins/v1/supervisor/mode). With --baro the vertical channel is damped by ins/v1/aiding/height; \
-without it the height is held and flagged.\n\nExample:\n  ins-navigation --domain lab --baro\n\n\
+without it the height is held and flagged. After every checkpoint cut it publishes its whole \
+state (ins/v1/supervisor/checkpoint) with its last --republish solutions; started with \
+--restore it re-publishes those first and resumes exactly there.\n\nExample:\n  ins-navigation --domain lab --baro\n\n\
 Exit status: 0 end of stream or SIGINT/SIGTERM, 1 set-up or runtime error, 2 bad arguments."
 )]
 pub struct Cli {
@@ -44,13 +51,133 @@ pub struct Cli {
     /// Aiding older than this [s] no longer counts: the height is held.
     #[arg(long, default_value_t = 1.0)]
     pub aiding_timeout_s: f64,
-    /// Longest wait for each input's publisher at start-up [ms].
+    /// Solutions kept in the checkpoint and re-published first by a restored stage (0 ..= 64):
+    /// after a restart of all stages the attitude stage needs the last L of them again, so it
+    /// must be ≥ ins-attitude's --feedback-lag L (default 16).
+    #[arg(long, default_value_t = MAX_REPUBLISH as u64,
+          value_parser = clap::value_parser!(u64).range(0..=MAX_REPUBLISH as u64))]
+    pub republish: u64,
+    /// Longest wait for each input's publisher at start-up, and of a restarted stage for its
+    /// consumers [ms].
     #[arg(long, default_value_t = 30_000)]
     pub connect_timeout_ms: u64,
-    /// After a restart, longest wait for the previous solution to resume from before starting
-    /// from the command's state, flagged degraded [ms].
-    #[arg(long, default_value_t = 2_000)]
-    pub restore_timeout_ms: u64,
+    /// When the first sample available is later than the commanded start (a restarted stage
+    /// without a checkpoint whose upstream no longer has the samples from the start): longest
+    /// wait before starting from the command's state at that sample, flagged degraded [ms].
+    #[arg(long, alias = "restore-timeout-ms", default_value_t = 2_000)]
+    pub start_timeout_ms: u64,
+}
+
+type HandlerError = Box<dyn std::error::Error + Send + Sync>;
+
+/// Runs the stage until the end of its attitude input or a termination signal.
+pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
+    for (name, v) in [
+        ("--baro-time-constant-s", cli.baro_time_constant_s),
+        ("--aiding-timeout-s", cli.aiding_timeout_s),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(ProcessError::Option(format!(
+                "{name} = {v} is invalid: give a finite value > 0"
+            )));
+        }
+    }
+    let opts = NavigationOptions {
+        config: StrapdownConfig {
+            mechanization: cli.mechanization.into(),
+            baro_time_constant_s: cli.baro_time_constant_s,
+            aiding_timeout_s: cli.aiding_timeout_s,
+            ..StrapdownConfig::default()
+        },
+        baro: cli.baro,
+        republish: cli.republish as usize,
+        ..NavigationOptions::default()
+    };
+    let stage = Stage::new(cli.stage.init(StageId::Navigation))?;
+    let output = stage.publisher::<NavigationTopic>()?;
+    let attitude = stage.subscriber::<AttitudeTopic>()?;
+    let commands = stage.subscriber::<ModeCommandTopic>()?;
+    let aiding = if cli.baro {
+        Some(stage.subscriber::<HeightAidingTopic>()?)
+    } else {
+        None
+    };
+    let mut inputs: Vec<&dyn Connect> = vec![&attitude, &commands];
+    if let Some(a) = &aiding {
+        inputs.push(a);
+    }
+    let logic = start_up(
+        &stage,
+        CHECKPOINT_FORMAT,
+        |restored: Option<Restored<NavigationCheckpoint>>| {
+            let Some(r) = restored else {
+                return Ok(NavigationStage::new(opts));
+            };
+            let logic = NavigationStage::from_checkpoint(opts, &r.state)?;
+            if let Some(a) = &aiding {
+                // The aiding buffered but not consumed comes again from the history.
+                a.set_position(logic.aiding_resume_position().map(|seq| InputPosition {
+                    key: seq,
+                    stream_seq: seq,
+                }));
+            }
+            Ok(logic)
+        },
+        &inputs,
+        &[&output],
+        Duration::from_millis(cli.connect_timeout_ms),
+    )?;
+    republish(&output, &logic)?;
+    let mut runner = Runner {
+        cli,
+        stage: &stage,
+        output: &output,
+        attitude: &attitude,
+        commands: &commands,
+        aiding: aiding.as_ref(),
+        logic,
+        start_wait: None,
+        logged_too_large: false,
+    };
+    let mut wakeables: Vec<&dyn Wakeable> = vec![&attitude, &commands];
+    if let Some(a) = &aiding {
+        wakeables.push(a);
+    }
+    let end = stage.run(&wakeables, |wake| runner.on_wake(wake))?;
+    Ok(end)
+}
+
+/// A restored stage's first publication: its predecessor's last solutions again, with their
+/// original `stream_seq` (they were the last ones published), so consumers that have them
+/// drop them as duplicates and the others take them without a gap.
+fn republish(
+    output: &Output<NavigationTopic>,
+    logic: &NavigationStage,
+) -> Result<(), ProcessError> {
+    let again = logic.republished();
+    if again.is_empty() {
+        return Ok(());
+    }
+    let next = output.published();
+    let Some(first) = next.checked_sub(again.len() as u64) else {
+        tracing::warn!(
+            next,
+            kept = again.len(),
+            "the checkpoint keeps more solutions than were published: not re-publishing"
+        );
+        return Ok(());
+    };
+    output.set_next_seq(first);
+    for sol in again {
+        output.publish_without_wake(sol)?;
+    }
+    output.wake()?;
+    tracing::info!(
+        from = first,
+        to = next,
+        "re-published the predecessor's last solutions"
+    );
+    Ok(())
 }
 
 fn receive_into<T: ins_messages::Topic>(
@@ -67,75 +194,77 @@ fn receive_into<T: ins_messages::Topic>(
     Ok(())
 }
 
-/// Runs the stage until the end of its attitude input or a termination signal.
-pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
-    for (name, v) in [
-        ("--baro-time-constant-s", cli.baro_time_constant_s),
-        ("--aiding-timeout-s", cli.aiding_timeout_s),
-    ] {
-        if !(v.is_finite() && v > 0.0) {
-            return Err(ProcessError::Option(format!(
-                "{name} = {v} is invalid: give a finite value > 0"
-            )));
-        }
-    }
-    let config = StrapdownConfig {
-        mechanization: cli.mechanization.into(),
-        baro_time_constant_s: cli.baro_time_constant_s,
-        aiding_timeout_s: cli.aiding_timeout_s,
-        ..StrapdownConfig::default()
-    };
-    let stage = Stage::new(cli.stage.init(StageId::Navigation))?;
-    let output = stage.publisher::<NavigationTopic>()?;
-    let attitude = stage.subscriber::<AttitudeTopic>()?;
-    let commands = stage.subscriber::<ModeCommandTopic>()?;
-    let aiding = if cli.baro {
-        Some(stage.subscriber::<HeightAidingTopic>()?)
-    } else {
-        None
-    };
-    let connect = Duration::from_millis(cli.connect_timeout_ms);
-    attitude.connect(connect)?;
-    commands.connect(connect)?;
-    if let Some(a) = &aiding {
-        a.connect(connect)?;
-    }
-    let mut logic = NavigationStage::new(NavigationOptions {
-        config,
-        baro: cli.baro,
-        ..NavigationOptions::default()
-    });
-    offer_own_history::<NavigationTopic>(&stage, |sol| logic.offer_restore(sol))?;
-    stage.set_state(ins_messages::StageState::Ready);
+/// The event loop's state.
+struct Runner<'a> {
+    cli: &'a Cli,
+    stage: &'a Stage,
+    output: &'a Output<NavigationTopic>,
+    attitude: &'a Input<AttitudeTopic>,
+    commands: &'a Input<ModeCommandTopic>,
+    aiding: Option<&'a Input<HeightAidingTopic>>,
+    logic: NavigationStage,
+    start_wait: Option<Instant>,
+    logged_too_large: bool,
+}
 
-    let mut inputs: Vec<&dyn Wakeable> = vec![&attitude, &commands];
-    if let Some(a) = &aiding {
-        inputs.push(a);
-    }
-    let restore_timeout = Duration::from_millis(cli.restore_timeout_ms);
-    let mut restore_wait: Option<Instant> = None;
-    let end = stage.run(&inputs, |wake| {
-        while let Some(cmd) = commands.receive()? {
-            logic.on_command(&cmd);
+impl Runner<'_> {
+    fn on_wake(&mut self, wake: Wake) -> Result<Flow, HandlerError> {
+        while let Some(cmd) = self.commands.receive()? {
+            self.logic.on_command(&cmd);
         }
-        if let Some(a) = &aiding {
+        if let Some(a) = self.aiding {
+            let logic = &mut self.logic;
             receive_into(a, || true, |s| logic.push_aiding(s))?;
         }
-        let mut publish_error = None;
+        let (progress, published) = self.process_available()?;
+        if published > 0 {
+            self.output.wake()?;
+        }
+        if wake.deadline {
+            // Hands the history to a late (restarted) attitude stage while no data flows.
+            self.output.update_connections();
+        }
+        match progress {
+            Progress::Finished => return Ok(Flow::Finish),
+            Progress::NeedStart { imu_seq } => {
+                let since = *self.start_wait.get_or_insert_with(Instant::now);
+                let bound = Duration::from_millis(self.cli.start_timeout_ms);
+                if since.elapsed() >= bound {
+                    tracing::warn!(
+                        imu_seq,
+                        "the samples from the commanded start are gone (none came within \
+                         {bound:?}): starting from the Navigate command's state at sample \
+                         {imu_seq}, flagged degraded"
+                    );
+                    self.logic.start_at_first_sample();
+                    self.start_wait = None;
+                }
+            }
+            Progress::Waiting | Progress::NeedAiding { .. } | Progress::Cut { .. } => {}
+        }
+        Ok(Flow::Continue)
+    }
+
+    /// Takes the attitude input and processes until it is empty (or the buffer full and
+    /// stuck), publishing the checkpoint at every cut; returns the progress and the solutions
+    /// published (not yet woken).
+    fn process_available(&mut self) -> Result<(Progress, u64), HandlerError> {
         let mut published = 0u64;
-        let progress = loop {
+        loop {
             let mut room = true;
             while room {
-                if !logic.can_accept_attitude() {
+                if !self.logic.can_accept_attitude() {
                     room = false;
                     break;
                 }
-                match attitude.receive()? {
-                    Some(s) => logic.push_attitude(s),
+                match self.attitude.receive()? {
+                    Some(s) => self.logic.push_attitude(s),
                     None => break,
                 }
             }
-            let p = logic.process(&mut |sol| {
+            let mut publish_error = None;
+            let output = self.output;
+            let p = self.logic.process(&mut |sol| {
                 if publish_error.is_none() {
                     match output.publish_without_wake(*sol) {
                         Ok(()) => published += 1,
@@ -143,42 +272,31 @@ pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
                     }
                 }
             })?;
+            for _ in 0..self.logic.take_errors() {
+                self.stage.count_error();
+            }
+            let excluded = self.logic.take_excluded();
+            if excluded > 0 {
+                self.stage.count_excluded(excluded);
+            }
+            if let Some(e) = publish_error {
+                return Err(e.into());
+            }
+            if let Progress::Cut { input } = p {
+                publish_checkpoint(
+                    self.stage,
+                    self.attitude,
+                    &input,
+                    CHECKPOINT_FORMAT,
+                    &self.logic.checkpoint(),
+                    &mut self.logged_too_large,
+                )?;
+                continue;
+            }
             // Keep going while the buffer was the limit and it made room.
-            if room || p == Progress::Finished || !logic.can_accept_attitude() {
-                break p;
+            if room || p == Progress::Finished || !self.logic.can_accept_attitude() {
+                return Ok((p, published));
             }
-        };
-        for _ in 0..logic.take_errors() {
-            stage.count_error();
         }
-        if published > 0 {
-            output.wake()?;
-        }
-        if let Some(e) = publish_error {
-            return Err(e.into());
-        }
-        if wake.deadline {
-            // Hands the history to a late (restarted) attitude stage while no data flows.
-            output.update_connections();
-        }
-        match progress {
-            Progress::Finished => return Ok(Flow::Finish),
-            Progress::NeedRestore { imu_seq } => {
-                let since = *restore_wait.get_or_insert_with(Instant::now);
-                if since.elapsed() >= restore_timeout {
-                    tracing::warn!(
-                        imu_seq,
-                        "no previous solution to resume from within {restore_timeout:?}: \
-                         starting from the Navigate command's state at sample {imu_seq}, \
-                         flagged degraded"
-                    );
-                    logic.start_without_restore();
-                    restore_wait = None;
-                }
-            }
-            Progress::Waiting | Progress::NeedAiding { .. } => {}
-        }
-        Ok(Flow::Continue)
-    })?;
-    Ok(end)
+    }
 }

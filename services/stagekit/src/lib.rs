@@ -3,26 +3,31 @@
 //! The attitude and navigation stages (`ins-attitude`, `ins-navigation`) share:
 //!
 //! - [`NavigateStart`]: the start set by the Navigate command (and [`quat`] for its wire
-//!   quaternion);
+//!   quaternion); it is part of both stages' checkpoints;
 //! - [`state`]: the navigation-state codec of [`NavSolution::state`](ins_messages::NavSolution)
 //!   that navigation writes and the attitude stage reads for its frame-rate feedback;
 //! - [`StageError`] and [`ProcessError`]: the stage-logic and process errors;
-//! - [`offer_own_history`]: resuming from the own topic's history after a restart;
+//! - [`start_up`]: restore from the predecessor's checkpoint, connect the inputs, report
+//!   Ready and wait for the consumers of a restarted stage; [`is_cut`] and
+//!   [`publish_checkpoint`] for the checkpoints at the cut samples;
 //! - [`exit_code`]: the exit status of `main`;
 //! - [`MechanizationArg`]: the `--mechanization` option, which both must agree on.
 
 pub mod state;
 
 use std::process::ExitCode;
+use std::time::Duration;
 
 use clap::ValueEnum;
-use ins_messages::{CMD_HAS_INITIAL_STATE, Mode, ModeCommand, Topic};
+use ins_messages::{
+    CMD_HAS_INITIAL_STATE, HEADER_CUT, Header, Mode, ModeCommand, StageState, Topic,
+};
 use ins_navmath::{InitError, InitialState, Mechanization};
-use ins_runtime::{RunEnd, Stage};
+use ins_runtime::{CheckpointError, Input, Published, ReceiveError, Restored, RunEnd, Stage};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 /// Where and from what a stage starts: the first Navigate command with an initial state.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct NavigateStart {
     /// The first sample (the command's `header.imu_seq`).
     pub imu_seq: u64,
@@ -62,6 +67,11 @@ pub fn quat(a: &[f64; 4]) -> UnitQuaternion<f64> {
     UnitQuaternion::new_normalize(Quaternion::new(a[0], a[1], a[2], a[3]))
 }
 
+/// Whether a sample is a checkpoint cut (`HEADER_CUT`): the stage checkpoints right after it.
+pub fn is_cut(header: &Header) -> bool {
+    header.flags & HEADER_CUT != 0
+}
+
 /// Errors of the stage logic that stop the stage.
 #[derive(Debug, thiserror::Error)]
 pub enum StageError {
@@ -77,6 +87,19 @@ pub enum StageError {
         /// Why.
         source: InitError,
     },
+    /// The predecessor's checkpoint was taken with other options than this stage's.
+    #[error(
+        "the checkpoint was taken with {option} = {found}, this stage runs with {expected}: \
+         restart it with the predecessor's options"
+    )]
+    CheckpointMismatch {
+        /// The option.
+        option: &'static str,
+        /// Its value in the checkpoint.
+        found: String,
+        /// This stage's value.
+        expected: String,
+    },
 }
 
 /// Why the process stopped with an error.
@@ -91,23 +114,84 @@ pub enum ProcessError {
     /// The event loop or the stage logic failed.
     #[error(transparent)]
     Run(#[from] ins_runtime::RunError),
+    /// The predecessor's checkpoint could not be restored.
+    #[error("restoring: {0}")]
+    Restore(#[from] CheckpointError),
+    /// The restored state does not fit this stage.
+    #[error("restoring: {0}")]
+    Logic(#[from] StageError),
+    /// Publishing failed before the event loop.
+    #[error(transparent)]
+    Publish(#[from] ins_runtime::PublishError),
     /// A bad option value.
     #[error("{0}")]
     Option(String),
 }
 
-/// Hands the previous instance's last sample of the stage's own output topic `T` (history 1),
-/// if it is still there, to `offer`. Call it before the own publisher sends anything, so that
-/// whatever arrives is the predecessor's.
-pub fn offer_own_history<T: Topic>(
-    stage: &Stage,
-    mut offer: impl FnMut(T::Payload),
-) -> Result<(), ProcessError> {
-    let own = stage.subscriber::<T>()?;
-    while let Some(s) = own.receive()? {
-        offer(s);
+/// An input a stage connects at start-up.
+pub trait Connect {
+    /// Waits for the input's publisher (see [`Input::connect`]).
+    fn connect_within(&self, timeout: Duration) -> Result<(), ReceiveError>;
+}
+
+impl<T: Topic> Connect for Input<T> {
+    fn connect_within(&self, timeout: Duration) -> Result<(), ReceiveError> {
+        self.connect(timeout)
     }
-    Ok(())
+}
+
+/// The start-up of a stage once all its ports exist: restores the predecessor's checkpoint
+/// of state format `format` (none: a fresh start, or a fresh successor of a predecessor that
+/// died before its first checkpoint), hands it to `build` (which rebuilds the stage logic and
+/// may move an input's position, before anything is received), connects `inputs`, reports
+/// Ready, and for a restarted stage waits (up to `timeout`) until its predecessor's
+/// publishers are gone and its consumers are connected to `outputs`, so nothing it publishes
+/// is lost.
+pub fn start_up<S, L>(
+    stage: &Stage,
+    format: u32,
+    build: impl FnOnce(Option<Restored<S>>) -> Result<L, ProcessError>,
+    inputs: &[&dyn Connect],
+    outputs: &[&dyn Published],
+    timeout: Duration,
+) -> Result<L, ProcessError>
+where
+    S: serde::de::DeserializeOwned,
+{
+    let restored = stage.restore::<S>(format)?;
+    let logic = build(restored)?;
+    for input in inputs {
+        input.connect_within(timeout)?;
+    }
+    stage.set_state(StageState::Ready);
+    stage.wait_for_consumers(outputs, timeout)?;
+    Ok(logic)
+}
+
+/// Publishes the checkpoint after the cut sample `input` of the main input `main`. A state
+/// too large for the payload (possible only with a lag or a feedback backlog far beyond the
+/// defaults) is not fatal: it is logged once (`logged_too_large`) and the previous checkpoint
+/// stays the latest.
+pub fn publish_checkpoint<T: Topic, S: serde::Serialize>(
+    stage: &Stage,
+    main: &Input<T>,
+    input: &Header,
+    format: u32,
+    state: &S,
+    logged_too_large: &mut bool,
+) -> Result<(), CheckpointError> {
+    match stage.checkpoint(main, input, format, state) {
+        Err(e @ CheckpointError::TooLarge { .. }) => {
+            if !std::mem::replace(logged_too_large, true) {
+                tracing::warn!(
+                    imu_seq = input.imu_seq,
+                    "checkpoint skipped: {e} (logged once)"
+                );
+            }
+            Ok(())
+        }
+        other => other,
+    }
 }
 
 /// The exit status of a stage process `name` for the result of its `run`: success at the end
