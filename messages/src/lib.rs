@@ -467,10 +467,13 @@ wire_type! {
         pub blocked_receiver: u64,
         /// Low 64 bits of the port ids of this stage's own subscribers (0: unused).
         pub input_ports: [u64; 8],
-        /// CLOCK_MONOTONIC time [ns] before which every input of the stage has been polled
-        /// (connected to every publisher that existed then): a restarted producer waits for
-        /// it to pass its own start (README "Recovery").
-        pub polled_mono_ns: u64,
+        /// The service of each input in `input_ports` (index into `topics::ALL_TOPICS` plus
+        /// one; 0: unused).
+        pub input_topics: [u32; 8],
+        /// For each input in `input_ports`: CLOCK_MONOTONIC time [ns] of the start of its last
+        /// receive, when it connected to every publisher that existed then; a restarted
+        /// producer waits for its consumers' inputs to pass its own start (README "Recovery").
+        pub input_polled_ns: [u64; 8],
         /// The sample after the last checkpoint it published (0: none yet).
         pub checkpoint_next: u64,
         /// The sample it resumed at from a checkpoint (0: fresh start).

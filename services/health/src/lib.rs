@@ -185,8 +185,9 @@ impl HealthMonitor {
         }
     }
 
-    /// Resumes the counts of a checkpoint.
-    pub fn restore(&mut self, c: MonitorCheckpoint) {
+    /// Resumes the counts of a checkpoint at `now_ns` (the stream's silence counts from then).
+    pub fn restore(&mut self, c: MonitorCheckpoint, now_ns: u64) {
+        self.last_imu_receipt_ns = now_ns;
         self.imu_samples = c.imu_samples;
         self.imu_gaps = c.imu_gaps;
         self.imu_bad_status = c.imu_bad_status;
@@ -268,7 +269,9 @@ impl HealthMonitor {
         let driver_free = driver.health.seen == 0
             || (now_ns.saturating_sub(driver.last_beat_ns) <= self.config.stale_after_ns
                 && driver.unresponsive_ns <= self.config.stale_after_ns
-                && !driver.blocked);
+                && !driver.blocked
+                // A restarted driver waiting for its consumers is not streaming yet.
+                && driver.health.state == StageState::Running as u32);
         if self.imu_samples > 0
             && !self.imu_ended
             && driver_free

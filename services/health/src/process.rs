@@ -87,7 +87,7 @@ pub fn run(cli: &HealthCli) -> Result<RunEnd, HealthStageError> {
     let heartbeats = stage.subscriber::<HeartbeatTopic>()?;
     let navigation = stage.subscriber::<NavigationTopic>()?;
     if let Some(r) = stage.restore(STATE_FORMAT)? {
-        monitor.restore(r.state);
+        monitor.restore(r.state, mono_ns());
     }
     let connect_timeout = Duration::from_secs_f64(cli.connect_timeout_s.max(0.0));
     match imu.connect(connect_timeout) {

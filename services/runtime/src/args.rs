@@ -34,7 +34,11 @@ pub struct StageArgs {
     /// when it restarts the stage).
     #[arg(long, value_name = "PATH")]
     pub restore: Option<PathBuf>,
-    /// With --restore: the instances consuming this stage's outputs; the stage publishes only
+    /// Started again after its predecessor died (implied by --restore): the stage takes the
+    /// whole resend history of its inputs and, before it publishes, waits for --consumers.
+    #[arg(long)]
+    pub successor: bool,
+    /// For a successor: the instances consuming this stage's outputs; the stage publishes only
     /// once each of them is connected to it (comma-separated).
     #[arg(long, value_name = "A,B,...", value_delimiter = ',')]
     pub consumers: Vec<String>,
@@ -52,6 +56,7 @@ impl StageArgs {
         options.heartbeat_period = Duration::from_millis(self.heartbeat_ms.max(1));
         options.lossless_give_up = Duration::from_millis(self.lossless_give_up_ms);
         options.restore = self.restore.clone();
+        options.successor = self.successor || self.restore.is_some();
         options.consumers = self.consumers.clone();
         options
     }

@@ -31,6 +31,8 @@ use crate::ports::{Output, Svc};
 pub(crate) struct InputMark {
     /// Low 64 bits of the subscriber's port id.
     pub port: u64,
+    /// Its service ([`ins_messages::topics::topic_number`]).
+    pub topic: u32,
     /// CLOCK_MONOTONIC [ns] before the last receive that found the queue empty (every
     /// publisher existing then is connected).
     pub polled_ns: AtomicU64,
@@ -89,20 +91,16 @@ impl Shared {
         inputs.push(Arc::downgrade(mark));
     }
 
-    /// The oldest poll mark of the live inputs, and their port ids.
-    fn inputs_view(&self) -> (u64, [u64; 8]) {
+    /// The live inputs: port ids, services and poll marks.
+    fn inputs_view(&self) -> ([u64; 8], [u32; 8], [u64; 8]) {
         let inputs = self.inputs.lock().unwrap_or_else(|p| p.into_inner());
-        let mut ports = [0u64; 8];
-        let mut polled = u64::MAX;
-        let mut n = 0;
-        for m in inputs.iter().filter_map(Weak::upgrade) {
-            polled = polled.min(m.polled_ns.load(Relaxed));
-            if n < ports.len() {
-                ports[n] = m.port;
-                n += 1;
-            }
+        let (mut ports, mut topics, mut polled) = ([0u64; 8], [0u32; 8], [0u64; 8]);
+        for (i, m) in inputs.iter().filter_map(Weak::upgrade).take(8).enumerate() {
+            ports[i] = m.port;
+            topics[i] = m.topic;
+            polled[i] = m.polled_ns.load(Relaxed);
         }
-        (if polled == u64::MAX { 0 } else { polled }, ports)
+        (ports, topics, polled)
     }
 
     /// The processing statistics since the last heartbeat: (mean, max) [ns].
@@ -153,7 +151,7 @@ fn compose(shared: &Shared, instance: &str, beat: u64, watch: &mut Watch, now: u
     } else {
         (0, now.saturating_sub(watch.changed_at_ns) / 1_000_000)
     };
-    let (polled, ports) = shared.inputs_view();
+    let (ports, topics, polled) = shared.inputs_view();
     let (proc_mean_ns, proc_max_ns) = shared.take_processing();
     let mut hb = Heartbeat {
         header: Header {
@@ -186,7 +184,8 @@ fn compose(shared: &Shared, instance: &str, beat: u64, watch: &mut Watch, now: u
             0
         },
         input_ports: ports,
-        polled_mono_ns: polled,
+        input_topics: topics,
+        input_polled_ns: polled,
         checkpoint_next: shared.checkpoint_next.load(Relaxed),
         restored_next: shared.restored_next.load(Relaxed),
         ..Heartbeat::default()
@@ -352,20 +351,27 @@ mod tests {
     }
 
     #[test]
-    fn poll_mark_is_the_oldest_live_input() {
+    fn inputs_are_listed_with_their_poll_marks() {
         let shared = Shared::default();
         let a = Arc::new(InputMark {
             port: 1,
+            topic: 3,
             polled_ns: AtomicU64::new(500),
         });
         let b = Arc::new(InputMark {
             port: 2,
+            topic: 4,
             polled_ns: AtomicU64::new(300),
         });
         shared.register_input(&a);
         shared.register_input(&b);
-        assert_eq!(shared.inputs_view(), (300, [1, 2, 0, 0, 0, 0, 0, 0]));
+        let (ports, topics, polled) = shared.inputs_view();
+        assert_eq!(
+            (ports[..3].to_vec(), topics[..3].to_vec()),
+            (vec![1, 2, 0], vec![3, 4, 0])
+        );
+        assert_eq!(polled[..2], [500, 300]);
         drop(b);
-        assert_eq!(shared.inputs_view().0, 500);
+        assert_eq!(shared.inputs_view().0[..2], [1, 0]);
     }
 }

@@ -374,6 +374,10 @@ pub struct Input<T: Topic> {
     /// first, and dropped once drained, so that the lasting subscriber's usual buffer again
     /// bounds how far upstream runs ahead (README "Recovery").
     catch_up: RefCell<Option<Subscriber<Svc, T::Payload, ()>>>,
+    /// Whether the catch-up subscriber has received anything: the history arrives in one go
+    /// on the publisher's first send after the subscriber appeared (pitfall 4).
+    caught_up_any: Cell<bool>,
+    receives: Cell<u64>,
     listener: Listener<Svc>,
     service: PubSubFactory<Svc, T::Payload, ()>,
     name: String,
@@ -427,6 +431,7 @@ impl<T: Topic> Input<T> {
             })?;
         let mark = Arc::new(InputMark {
             port: subscriber.id().value() as u64,
+            topic: topic_number(&name),
             polled_ns: AtomicU64::new(0),
         });
         if register {
@@ -435,6 +440,8 @@ impl<T: Topic> Input<T> {
         Ok(Input {
             subscriber,
             catch_up: RefCell::new(catch_up),
+            caught_up_any: Cell::new(false),
+            receives: Cell::new(0),
             listener,
             service,
             name,
@@ -467,14 +474,30 @@ impl<T: Topic> Input<T> {
                 }
             };
             let received = match from_catch_up {
-                Some(Ok(None)) => {
+                Some(Ok(None)) if self.caught_up_any.get() => {
                     // The history is taken: everything newer is in the lasting subscriber too.
                     self.catch_up.borrow_mut().take();
                     continue;
                 }
-                Some(r) => r,
+                Some(Ok(None)) => {
+                    // Nothing yet: the history comes with the publisher's next send, and the
+                    // lasting subscriber has no more than the catch-up one.
+                    self.mark.polled_ns.store(before, Ordering::Relaxed);
+                    return Ok(None);
+                }
+                Some(r) => {
+                    self.caught_up_any.set(true);
+                    r
+                }
                 None => self.subscriber.receive(),
             };
+            // Every receive connects to the publishers that exist (a dead one's samples are
+            // still taken first); marked now and then, and whenever the queue is empty.
+            let n = self.receives.get().wrapping_add(1);
+            self.receives.set(n);
+            if n.is_multiple_of(64) {
+                self.mark.polled_ns.store(before, Ordering::Relaxed);
+            }
             match received {
                 Ok(Some(sample)) => {
                     let value = *sample.payload();
@@ -521,6 +544,14 @@ impl<T: Topic> Input<T> {
         {
             // The same numbering (a restored producer continues it), with samples missing in
             // between: lost on the way here.
+            tracing::warn!(
+                service = %self.name,
+                imu_seq = header.imu_seq,
+                stream_seq = header.stream_seq,
+                after_imu_seq = p.key,
+                after_stream_seq = p.stream_seq,
+                "samples lost on the way"
+            );
             Shared::add(&self.shared.lost_hop, header.stream_seq - p.stream_seq - 1);
         }
         self.position.set(Some(InputPosition {

@@ -43,6 +43,8 @@ pub struct StageOptions {
     pub cleans_up: bool,
     /// The state file of a predecessor to resume from (a restarted stage).
     pub restore: Option<PathBuf>,
+    /// Started again after a predecessor died (with or without a state to resume from).
+    pub successor: bool,
     /// Instances that consume this stage's outputs: a restarted stage waits until each of them
     /// has connected to its new publishers before it publishes (README "Recovery").
     pub consumers: Vec<String>,
@@ -61,6 +63,7 @@ impl StageOptions {
             wake_deadline: Duration::from_millis(50),
             cleans_up: false,
             restore: None,
+            successor: false,
             consumers: Vec::new(),
         }
     }
@@ -167,9 +170,9 @@ impl Stage {
         &self.node
     }
 
-    /// Whether this stage was started to resume from a predecessor's state.
+    /// Whether this stage was started after a predecessor died (see [`StageOptions::successor`]).
     pub fn is_successor(&self) -> bool {
-        self.options.restore.is_some()
+        self.options.successor || self.options.restore.is_some()
     }
 
     /// A publisher with the topic's default delivery.
@@ -520,8 +523,19 @@ impl Stage {
         let since = mono_ns();
         let consumers: Vec<&str> = self.options.consumers.iter().map(String::as_str).collect();
         let left = timeout.saturating_sub(start.elapsed());
+        let mut topics: Vec<u32> = outputs
+            .iter()
+            .map(|o| ins_messages::topics::topic_number(o.service_name()))
+            .collect();
+        if let Some(c) = &self.checkpoints {
+            topics.push(ins_messages::topics::topic_number(c.service_name()));
+        }
+        // Each consumer's inputs on this stage's services have received since.
         self.wait_for_peers(&consumers, left, "not connected", |hb| {
-            hb.polled_mono_ns > since
+            hb.input_topics
+                .iter()
+                .zip(&hb.input_polled_ns)
+                .all(|(t, polled)| !topics.contains(t) || *polled > since)
         })
     }
 

@@ -108,7 +108,11 @@ impl RunArgs {
         if let Some(f) = self.imu_format {
             a.extend(["--imu-format".into(), f.name().into()]);
         }
-        for (flag, v) in [("--lat", self.lat), ("--lon", self.lon), ("--height", self.height)] {
+        for (flag, v) in [
+            ("--lat", self.lat),
+            ("--lon", self.lon),
+            ("--height", self.height),
+        ] {
             if let Some(v) = v {
                 a.extend([flag.into(), v.to_string()]);
             }

@@ -186,8 +186,15 @@ fn one_run(
         .arg(format!("runtime.domain=\"{}\"", domain.as_str()))
         .stdout(Stdio::null())
         .stderr(Stdio::null());
+    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    if let Ok(log) = std::fs::File::create(out.join("ins.log")) {
+        // The run's messages, for the report's reader.
+        cmd.stderr(log);
+    }
     let started = Instant::now();
-    let mut child: Child = cmd.spawn().map_err(|e| format!("cannot start ins run: {e}"))?;
+    let mut child: Child = cmd
+        .spawn()
+        .map_err(|e| format!("cannot start ins run: {e}"))?;
     let mut stopped: Vec<(u32, Instant)> = Vec::new();
     let mut faults = Vec::new();
     let mut max_shm = 0;
@@ -271,7 +278,11 @@ fn max_position_diff_m(a: &[u8], b: &[u8]) -> f64 {
             .skip(1)
             .filter_map(|l| {
                 let f: Vec<&str> = l.split(',').collect();
-                Some((f.first()?.parse().ok()?, f.get(1)?.parse().ok()?, f.get(2)?.parse().ok()?))
+                Some((
+                    f.first()?.parse().ok()?,
+                    f.get(1)?.parse().ok()?,
+                    f.get(2)?.parse().ok()?,
+                ))
             })
             .collect()
     };
@@ -292,7 +303,11 @@ fn max_position_diff_m(a: &[u8], b: &[u8]) -> f64 {
 /// Runs `ins soak`.
 pub fn soak(args: SoakArgs) -> Result<(), crate::Failure> {
     if args.run.out.is_some() || args.run.resume.is_some() {
-        return Err("ins soak manages the outputs of its runs: give --keep DIR, not --out or --resume".to_string().into());
+        return Err(
+            "ins soak manages the outputs of its runs: give --keep DIR, not --out or --resume"
+                .to_string()
+                .into(),
+        );
     }
     if args.faults.is_empty() {
         return Err("--faults: give kill, stop or both".to_string().into());
@@ -302,7 +317,10 @@ pub fn soak(args: SoakArgs) -> Result<(), crate::Failure> {
         .prefix("ins-soak-")
         .tempdir()
         .map_err(|e| format!("cannot create a temporary folder: {e}"))?;
-    let base = args.keep.clone().unwrap_or_else(|| tmp.path().to_path_buf());
+    let base = args
+        .keep
+        .clone()
+        .unwrap_or_else(|| tmp.path().to_path_buf());
     std::fs::create_dir_all(&base).map_err(|e| format!("{}: {e}", base.display()))?;
     let terminal = std::io::stderr().is_terminal();
     let domain_of = |i: u32| {
@@ -310,7 +328,13 @@ pub fn soak(args: SoakArgs) -> Result<(), crate::Failure> {
     };
     let mut rss = BTreeMap::new();
     eprintln!("ins soak: clean run…");
-    let clean = one_run(&run_args, &domain_of(0), &base.join("clean"), Vec::new(), &mut rss)?;
+    let clean = one_run(
+        &run_args,
+        &domain_of(0),
+        &base.join("clean"),
+        Vec::new(),
+        &mut rss,
+    )?;
     if clean.exit != Some(0) {
         return Err(format!(
             "the clean run failed (exit {:?}); see {}",
@@ -408,7 +432,11 @@ pub fn soak(args: SoakArgs) -> Result<(), crate::Failure> {
         "ins soak: {} faulted run(s), {faults} fault(s), {restarts} restart(s); {identical} identical, \
          {samples_lost} sample(s) lost, {residue} file(s) left behind, max position difference {:.3} m: {}",
         results.len(),
-        if max_diff.is_finite() { max_diff } else { f64::NAN },
+        if max_diff.is_finite() {
+            max_diff
+        } else {
+            f64::NAN
+        },
         if passed { "passed" } else { "FAILED" }
     );
     if passed {

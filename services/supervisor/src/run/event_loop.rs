@@ -32,6 +32,9 @@ const STALL_LIMIT: Duration = Duration::from_secs(10);
 const FINISH_LIMIT: Duration = Duration::from_secs(5);
 /// Period of the progress line on a terminal.
 const PROGRESS_PERIOD: Duration = Duration::from_millis(500);
+/// With no alignment report for this long after an answer, the answer is published again (a
+/// command dropped at a full queue must not stall the alignment).
+const ANSWER_AGAIN_AFTER: Duration = Duration::from_secs(1);
 /// A successor that is not ready after this long: its predecessor's node is cleaned anyway.
 const SUCCESSOR_READY_LIMIT: Duration = Duration::from_secs(10);
 
@@ -94,6 +97,8 @@ pub struct Supervisor<'a> {
     plan_aligns: bool,
     /// The last command published, the mode in force.
     last_command: Option<ModeCommand>,
+    /// When the last alignment report came.
+    last_report_at: Instant,
     janitor: Option<Janitor>,
     accounting: Accounting,
     /// Successors started, by stage: pid, when; their predecessor's node is cleaned once they
@@ -158,6 +163,7 @@ impl<'a> Supervisor<'a> {
             keeper,
             plan_aligns: aligning,
             last_command,
+            last_report_at: now,
             janitor: Some(Janitor::start(domain)),
             accounting: Accounting::default(),
             successors: BTreeMap::new(),
@@ -188,6 +194,7 @@ impl<'a> Supervisor<'a> {
         let mut got_data = false;
         while let Some(r) = ports.alignment.receive()? {
             got_data = true;
+            self.last_report_at = Instant::now();
             if self.on_alignment(r) {
                 self.take_snapshot(ports, r.header.imu_seq + 1);
             }
@@ -213,6 +220,7 @@ impl<'a> Supervisor<'a> {
         }
         self.poll_children();
         self.restart_due();
+        self.answer_again();
         if let Some(j) = self.janitor.as_mut() {
             let removed = j.take_removed();
             if removed > 0 {
@@ -222,6 +230,21 @@ impl<'a> Supervisor<'a> {
         self.show_progress();
         self.persist();
         Ok(self.decide_end(got_data))
+    }
+
+    /// The alignment waits for an answer but sends nothing: the answer may have been dropped at
+    /// a full queue; publish it again (the alignment ignores an answer it does not wait for).
+    fn answer_again(&mut self) {
+        if self.navigation.start.is_some() || self.alignment.done || self.fault.is_some() {
+            return;
+        }
+        if self.last_report_at.elapsed() < ANSWER_AGAIN_AFTER {
+            return;
+        }
+        self.last_report_at = Instant::now();
+        if let Some(cmd) = self.last_command {
+            self.commander.republish(&cmd);
+        }
     }
 
     /// Persists the newest complete cut, about once a second (with an output folder).
@@ -723,7 +746,7 @@ impl<'a> Supervisor<'a> {
     /// Restarts the stages whose backoff is over, each from its latest checkpoint.
     fn restart_due(&mut self) {
         for name in self.children.due_restarts() {
-            let mut extra = Vec::new();
+            let mut extra = vec!["--successor".to_string()];
             match self.keeper.restore_file(&name) {
                 Ok(Some(path)) => extra.extend(["--restore".into(), path.display().to_string()]),
                 Ok(None) => {}

@@ -49,7 +49,12 @@ impl Ports {
         // A restarted alignment repeats its last checkpoint report, to be answered again.
         alignment.deliver_duplicates(true);
         Ok(Ports {
-            mode: stage.publisher::<ModeCommandTopic>().map_err(setup)?,
+            // The supervisor never waits on a consumer: a dead stage's full queue of commands
+            // would stop it from restarting that very stage. A command a live stage misses is
+            // published again (see the event loop).
+            mode: stage
+                .publisher_with::<ModeCommandTopic>(ins_messages::Delivery::DropAndCount)
+                .map_err(setup)?,
             alignment,
             navigation: stage.subscriber::<NavigationTopic>().map_err(setup)?,
             truth: stage.subscriber::<TruthTopic>().map_err(setup)?,
