@@ -468,10 +468,7 @@ impl<T: Topic> Input<T> {
             let before = mono_ns();
             let from_catch_up = {
                 let c = self.catch_up.borrow();
-                match c.as_ref() {
-                    Some(s) => Some(s.receive()),
-                    None => None,
-                }
+                c.as_ref().map(|s| s.receive())
             };
             let received = match from_catch_up {
                 Some(Ok(None)) if self.caught_up_any.get() => {
