@@ -94,7 +94,7 @@ const fn data_spec(topic: &'static str) -> TopicSpec {
     TopicSpec {
         topic,
         history: RESEND_HISTORY,
-        subscriber_buffer: 1024,
+        subscriber_buffer: 512,
         max_subscriber_buffer: RESEND_HISTORY,
         order: Order::ImuSeq,
         max_publishers: 2,

@@ -68,7 +68,7 @@ impl Default for AttitudeOptions {
             },
             feedback_lag: 16,
             buffer_capacity: 16384,
-            running_capacity: 2048,
+            running_capacity: 1024,
         }
     }
 }

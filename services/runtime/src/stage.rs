@@ -532,10 +532,23 @@ impl Stage {
         }
         // Each consumer's inputs on this stage's services have received since.
         self.wait_for_peers(&consumers, left, "not connected", |hb| {
-            hb.input_topics
+            let mut relevant = hb
+                .input_topics
                 .iter()
                 .zip(&hb.input_polled_ns)
-                .all(|(t, polled)| !topics.contains(t) || *polled > since)
+                .filter(|(t, _)| topics.contains(t))
+                .peekable();
+            // (A heartbeat from before the consumer subscribed lists no such input.)
+            let ok = relevant.peek().is_some() && relevant.all(|(_, polled)| *polled > since);
+            tracing::debug!(
+                consumer = hb.instance_name(),
+                ok,
+                since,
+                topics = ?hb.input_topics,
+                polled = ?hb.input_polled_ns,
+                "consumer's inputs"
+            );
+            ok
         })
     }
 

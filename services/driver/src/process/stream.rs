@@ -21,7 +21,7 @@ use crate::truth::TruthCsvWriter;
 /// Samples between checks of the heartbeat, termination and progress when not pacing.
 const CHECK_EVERY: u64 = 256;
 /// Samples published between wake-ups of the subscribers when not pacing: far fewer than a
-/// subscriber buffer (1024), so a consumer is always woken before its queue fills.
+/// subscriber buffer (512), so a consumer is always woken before its queue fills.
 const WAKE_EVERY: u32 = 64;
 /// Longest single sleep of the pacing, so termination and heartbeats stay timely.
 const SLEEP_SLICE: Duration = Duration::from_millis(100);

@@ -747,7 +747,16 @@ impl<'a> Supervisor<'a> {
     fn restart_due(&mut self) {
         for name in self.children.due_restarts() {
             let mut extra = vec!["--successor".to_string()];
-            match self.keeper.restore_file(&name) {
+            // Not ahead of any consumer's own checkpoint (see the checkpoint keeper).
+            let limit = self
+                .consumers
+                .get(&name)
+                .into_iter()
+                .flatten()
+                .filter(|c| *c != "supervisor")
+                .filter_map(|c| self.keeper.latest(c).map(|cp| cp.header.imu_seq))
+                .min();
+            match self.keeper.restore_file(&name, limit) {
                 Ok(Some(path)) => extra.extend(["--restore".into(), path.display().to_string()]),
                 Ok(None) => {}
                 Err(e) => eprintln!(
