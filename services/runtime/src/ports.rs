@@ -129,6 +129,9 @@ fn explain_open_error(e: OoCErr, fingerprint: &str) -> String {
     }
 }
 
+/// Sends of one sample again after an interrupted wait, at most.
+const SEND_RETRIES: u32 = 100;
+
 /// Time after which a subscriber given up on is waited for again: the handler is called only
 /// while its queue is full, so this long without a call means it took samples meanwhile.
 const RECOVERED_AFTER: Duration = Duration::from_millis(100);
@@ -261,23 +264,37 @@ impl<T: Topic> Output<T> {
         header.stage = self.stage as u16;
         header.stream_seq = seq;
         header.publish_mono_ns = mono_ns();
-        let sample = self.publisher.loan_uninit().map_err(|e| {
-            Shared::add(&self.shared.errors, 1);
-            PublishError::Loan {
-                service: self.name.clone(),
-                reason: format!("{e:?}"),
+        let mut attempts = 0;
+        loop {
+            let sample = self.publisher.loan_uninit().map_err(|e| {
+                Shared::add(&self.shared.errors, 1);
+                PublishError::Loan {
+                    service: self.name.clone(),
+                    reason: format!("{e:?}"),
+                }
+            })?;
+            let sent = sample.write_payload(value).send();
+            // A wait on a full subscriber, if any, is over.
+            self.shared.blocked_since_ns.store(0, Ordering::Relaxed);
+            match sent {
+                Ok(_) => break,
+                // A signal (SIGSTOP/SIGCONT of this process) interrupted the wait on a full
+                // subscriber: the others may have it already. Sent again with the same
+                // numbers: a subscriber that has it drops the repeat (ordered services).
+                Err(iceoryx2::port::SendError::InternalError)
+                    if attempts < SEND_RETRIES && T::SPEC.order != Order::None =>
+                {
+                    attempts += 1;
+                }
+                Err(e) => {
+                    Shared::add(&self.shared.errors, 1);
+                    return Err(PublishError::Send {
+                        service: self.name.clone(),
+                        reason: format!("{e:?}"),
+                    });
+                }
             }
-        })?;
-        let sent = sample.write_payload(value).send();
-        // A wait on a full subscriber, if any, is over.
-        self.shared.blocked_since_ns.store(0, Ordering::Relaxed);
-        sent.map_err(|e| {
-            Shared::add(&self.shared.errors, 1);
-            PublishError::Send {
-                service: self.name.clone(),
-                reason: format!("{e:?}"),
-            }
-        })?;
+        }
         self.seq.set(seq + 1);
         Shared::add(&self.shared.published, 1);
         self.shared.tick();

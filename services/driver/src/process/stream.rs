@@ -161,7 +161,12 @@ impl<'a> Driver<'a> {
         };
         let elapsed_s = start.elapsed().as_secs_f64();
         let failed = result.is_err();
-        let ended = self.outputs.end_all(self.next_seq, self.last_t_ns, failed);
+        // After bad input the streams end (what was published stays valid); after a failure
+        // of the shared memory they stay open: a restarted driver continues them.
+        let ended = match &result {
+            Err(DriverError::Setup(_)) => Ok(()),
+            _ => self.outputs.end_all(self.next_seq, self.last_t_ns, failed),
+        };
         if let Some(w) = self.truth_csv.take()
             && let Err(e) = w.finish()
             && !failed
