@@ -15,6 +15,12 @@ pub fn mono_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// Whether SIGINT or SIGTERM has been received (iceoryx2's signal handler). Other signals,
+/// like a SIGSTOP/SIGCONT pair, interrupt waits too, but are no reason to stop.
+pub fn termination_requested() -> bool {
+    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+}
+
 #[cfg(test)]
 mod tests {
     #[test]

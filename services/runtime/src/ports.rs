@@ -628,7 +628,9 @@ impl<T: Topic> Input<T> {
             }
             // Bounded slices so a termination request is noticed.
             let slice = (timeout - elapsed).min(Duration::from_millis(100));
-            if self.listener.timed_wait(|_| {}, slice).is_err() {
+            if self.listener.timed_wait(|_| {}, slice).is_err()
+                && crate::clock::termination_requested()
+            {
                 return Err(ReceiveError::Interrupted);
             }
         }
@@ -657,7 +659,9 @@ impl<T: Topic> Input<T> {
                 return Ok(None);
             }
             let slice = (timeout - elapsed).min(Duration::from_millis(50));
-            if self.listener.timed_wait(|_| {}, slice).is_err() {
+            if self.listener.timed_wait(|_| {}, slice).is_err()
+                && crate::clock::termination_requested()
+            {
                 return Err(ReceiveError::Interrupted);
             }
         }

@@ -261,7 +261,7 @@ impl Stage {
 
     /// Whether SIGINT or SIGTERM has been received.
     pub fn termination_requested(&self) -> bool {
-        self.node.wait(Duration::ZERO).is_err()
+        crate::clock::termination_requested()
     }
 
     /// Marks progress of the main thread, for a loop that neither takes nor publishes samples
@@ -456,7 +456,13 @@ impl Stage {
                 })
                 .map_err(|e| RunError::Wait(format!("{e:?}")))?;
             match result {
-                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => {
+                WaitSetRunResult::TerminationRequest => {
+                    self.set_state(StageState::Stopping);
+                    return Ok(RunEnd::Terminated);
+                }
+                // Another signal (SIGSTOP/SIGCONT) cut the wait short: go on.
+                WaitSetRunResult::Interrupt if !crate::clock::termination_requested() => {}
+                WaitSetRunResult::Interrupt => {
                     self.set_state(StageState::Stopping);
                     return Ok(RunEnd::Terminated);
                 }
