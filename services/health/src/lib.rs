@@ -118,6 +118,8 @@ struct Slot {
     unresponsive_ns: u64,
     /// Whether it was waiting on a full subscriber then.
     blocked: bool,
+    /// When it was first seen running, as this process (a restarted stage starts again).
+    running_since_ns: u64,
 }
 
 /// What a checkpoint of the monitor holds: the IMU stream's counts (the windows of rates and
@@ -236,6 +238,11 @@ impl HealthMonitor {
         if slot.health.seen != 0 && beat_ns < slot.last_beat_ns {
             return;
         }
+        let running = hb.state == StageState::Running as u32;
+        if running && (slot.health.state != StageState::Running as u32 || slot.health.pid != hb.pid)
+        {
+            slot.running_since_ns = now_ns;
+        }
         slot.last_beat_ns = beat_ns;
         slot.unresponsive_ns = hb.unresponsive_ms.saturating_mul(1_000_000);
         slot.blocked = hb.blocked_ms > 0;
@@ -272,10 +279,12 @@ impl HealthMonitor {
                 && !driver.blocked
                 // A restarted driver waiting for its consumers is not streaming yet.
                 && driver.health.state == StageState::Running as u32);
+        // Silence counts from the last sample, or from when a (restarted) driver began to run.
+        let quiet_since = self.last_imu_receipt_ns.max(driver.running_since_ns);
         if self.imu_samples > 0
             && !self.imu_ended
             && driver_free
-            && now_ns.saturating_sub(self.last_imu_receipt_ns) > self.config.imu_timeout_ns
+            && now_ns.saturating_sub(quiet_since) > self.config.imu_timeout_ns
         {
             problems |= PROBLEM_IMU_STOPPED;
         }

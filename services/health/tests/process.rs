@@ -1,6 +1,6 @@
 //! Multi-process test of the `ins-health` binary: this test plays a driver (raw IMU samples
-//! and heartbeats) and a calibration stage (heartbeats only), stops each in turn, and reads
-//! the health status over real shared memory.
+//! and heartbeats) and a calibration stage (heartbeats only), hangs and stops each in turn,
+//! and reads the health status over real shared memory.
 
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -118,7 +118,8 @@ fn reports_a_stale_stage_then_a_stopped_imu_then_ends_with_the_stream() {
     // The rate comes from the sample times, 5 ms apart.
     assert!((s.imu_rate_hz - 200.0).abs() < 1e-6, "{}", s.imu_rate_hz);
 
-    // The calibration stage goes silent (its heartbeats stop): stale, the IMU still flows.
+    // The calibration stage hangs: its heartbeat thread still beats, but its main thread makes
+    // no more progress (nothing calls into it): stale, the IMU still flows.
     let silent_at = Instant::now();
     let s = run_until(&mut drv, None, true, &health, "a stale stage", |s| {
         s.problems & PROBLEM_STAGE_STALE != 0
@@ -126,10 +127,18 @@ fn reports_a_stale_stage_then_a_stopped_imu_then_ends_with_the_stream() {
     assert!(silent_at.elapsed() >= Duration::from_millis(stale_after_ms));
     assert_eq!(s.stages[StageId::Calibration as usize].stale, 1);
     assert_eq!(s.stages[StageId::Driver as usize].stale, 0);
-    assert!(s.stages[StageId::Calibration as usize].heartbeat_age_ns > stale_after_ms * 1_000_000);
+    assert!(s.stages[StageId::Calibration as usize].heartbeat_age_ns < stale_after_ms * 1_000_000);
     assert_eq!(s.problems & PROBLEM_IMU_STOPPED, 0);
     assert_eq!(s.level, HEALTH_FAULT);
+    // Gone altogether: its heartbeats stop, and it stays stale.
     drop(cal);
+    let gone_at = Instant::now();
+    let s = run_until(&mut drv, None, true, &health, "a silent stage", |s| {
+        s.stages[StageId::Calibration as usize].heartbeat_age_ns > stale_after_ms * 1_000_000
+    });
+    // (Its last heartbeat went out at most one period before it was dropped.)
+    assert!(gone_at.elapsed() + Duration::from_millis(50) >= Duration::from_millis(stale_after_ms));
+    assert_eq!(s.stages[StageId::Calibration as usize].stale, 1);
 
     // The driver keeps beating but stops publishing samples: the IMU has stopped.
     let published = drv.seq;

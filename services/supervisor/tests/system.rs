@@ -1,152 +1,13 @@
 //! The running system: the real `ins` and stage binaries over real shared memory.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use ins_system_tests::{DomainGuard, Proc, processes_in_domain, unique_domain};
-
-const INS: &str = env!("CARGO_BIN_EXE_ins");
-const LONG: Duration = Duration::from_secs(300);
-const STAGE_BINARIES: [&str; 6] = [
-    "ins-driver",
-    "ins-calibration",
-    "ins-alignment",
-    "ins-attitude",
-    "ins-navigation",
-    "ins-health",
-];
-
-fn bin_dir() -> PathBuf {
-    let dir = Path::new(INS).parent().unwrap().to_path_buf();
-    for b in STAGE_BINARIES {
-        assert!(
-            dir.join(b).is_file(),
-            "{b} is not built in {}: run the tests with `cargo test --release --workspace`",
-            dir.display()
-        );
-    }
-    dir
-}
-
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../imu/tests/fixtures")
-        .join(name)
-}
-
-/// Fast mode plan and a short simulated run for tests.
-const FAST: &[&str] = &[
-    "--set",
-    "source.duration_s=75",
-    "--set",
-    "source.rate_hz=100",
-    "--set",
-    "mode_plan.coarse_leveling.min_s=2",
-    "--set",
-    "mode_plan.coarse_leveling.max_s=5",
-    "--set",
-    "mode_plan.fine_leveling.min_s=10",
-    "--set",
-    "mode_plan.fine_leveling.max_s=20",
-    "--set",
-    "mode_plan.gyrocompassing.min_s=30",
-    "--set",
-    "mode_plan.gyrocompassing.max_s=45",
-];
-
-/// `ins` with the domain set; the process is killed and reaped on drop.
-fn ins(domain: &ins_runtime::Domain, args: &[&str]) -> Command {
-    let _ = bin_dir();
-    let mut cmd = Command::new(INS);
-    // A generous give-up bound: on a loaded 2-core CI machine a stage may be starved for a
-    // while, and these tests check that nothing is lost.
-    // The same for the heartbeat: a starved stage is not hung. The tests' own --set options
-    // come later and win.
-    cmd.arg(args[0])
-        .arg("--set")
-        .arg(format!("runtime.domain=\"{}\"", domain.as_str()))
-        .args(["--set", "runtime.lossless_give_up_ms=10000"])
-        .args(["--set", "runtime.stale_after_ms=10000"])
-        .args(&args[1..]);
-    cmd
-}
-
-/// Stage processes still running in the domain.
-fn orphans(domain: &ins_runtime::Domain) -> Vec<String> {
-    processes_in_domain(domain)
-        .into_iter()
-        .filter(|(_, args)| !args[0].ends_with("/ins"))
-        .map(|(_, args)| args.join(" "))
-        .collect()
-}
-
-fn assert_clean(domain: &ins_runtime::Domain) {
-    let left = orphans(domain);
-    assert!(left.is_empty(), "orphan processes: {left:?}");
-    let shm: Vec<_> = ins_runtime::cleanup::leftover_files(domain)
-        .into_iter()
-        .filter(|p| p.starts_with("/dev/shm"))
-        .filter(|p| !p.to_string_lossy().ends_with(".global_mgmt"))
-        .collect();
-    assert!(shm.is_empty(), "stale shared memory: {shm:?}");
-}
-
-fn run_ok(domain: &ins_runtime::Domain, args: &[&str]) -> Vec<String> {
-    let mut p = Proc::spawn("ins", ins(domain, args));
-    let (status, lines) = p.wait_exit(LONG);
-    assert!(
-        status.success(),
-        "ins {args:?} failed ({status}); stdout: {lines:?}"
-    );
-    lines
-}
-
-/// `ins run` navigating from a known attitude, paced at 100 Hz real time for `duration_s`, so
-/// that a test can act in the middle of the run.
-fn paced_run(domain: &ins_runtime::Domain, out: &Path, duration_s: u32, extra: &[&str]) -> Proc {
-    let out_s = out.display().to_string();
-    let duration = format!("source.duration_s={duration_s}");
-    let mut args = vec![
-        "run",
-        "--out",
-        &out_s,
-        "--initial-attitude",
-        "1.5,-2,37",
-        "--set",
-        &duration,
-        "--set",
-        "source.rate_hz=100",
-        "--set",
-        "source.realtime=true",
-        // A starved driver on a loaded machine is not a stopped IMU.
-        "--set",
-        "mode_plan.imu_stopped_ms=5000",
-    ];
-    args.extend_from_slice(extra);
-    Proc::spawn("ins", ins(domain, &args))
-}
-
-fn read_summary(out: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
-}
-
-/// `ins run` replaying the error-free `static.csv` fixture at its true site (45°, 10°, 100 m;
-/// roll 2°, pitch −1°, heading 30°; 100 Hz, 300 samples), before the test's own options.
-fn static_fixture_run(imu: &str) -> Vec<&str> {
-    vec![
-        "run", "--imu", imu, "--lat", "45", "--lon", "10", "--height", "100",
-    ]
-}
-
-fn read_csv(path: &Path) -> Vec<Vec<String>> {
-    std::fs::read_to_string(path)
-        .unwrap()
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').map(str::to_string).collect())
-        .collect()
-}
+use common::*;
+use ins_system_tests::{DomainGuard, unique_domain};
 
 #[test]
 fn full_mode_sequence_on_simulated_data() {
@@ -271,6 +132,10 @@ fn replay_speed_does_not_change_the_solution() {
         outputs[0] == outputs[1],
         "solution.csv differs between replay speeds"
     );
+    assert!(
+        outputs[0] == outputs[2],
+        "solution.csv differs from run to run"
+    );
 }
 
 #[test]
@@ -304,17 +169,35 @@ fn a_stage_is_swapped_through_the_launch_file() {
 }
 
 #[test]
-fn a_stage_killed_during_navigation_is_restarted_and_the_run_completes() {
+fn a_stage_killed_during_navigation_resumes_and_the_solution_is_unchanged() {
+    // The same run uninterrupted, as fast as possible: the reference.
+    let reference = {
+        let domain = unique_domain("restartref");
+        let _g = DomainGuard(domain.clone());
+        let out = tempfile::tempdir().unwrap();
+        let out_s = out.path().display().to_string();
+        run_ok(
+            &domain,
+            &[
+                "run",
+                "--out",
+                &out_s,
+                "--initial-attitude",
+                "1.5,-2,37",
+                "--set",
+                "source.duration_s=8",
+                "--set",
+                "source.rate_hz=100",
+            ],
+        );
+        assert_clean(&domain);
+        std::fs::read(out.path().join("solution.csv")).unwrap()
+    };
     let domain = unique_domain("restart");
     let _g = DomainGuard(domain.clone());
     let out = tempfile::tempdir().unwrap();
     // Real-time pace so the run lasts long enough to kill a stage in the middle.
-    let mut p = paced_run(
-        &domain,
-        out.path(),
-        8,
-        &["--set", "runtime.stale_after_ms=5000"],
-    );
+    let mut p = paced_run(&domain, out.path(), 8, &[]);
     // Wait until the navigation stage has navigated 2 s of sample time, then SIGKILL it.
     let nav_pid = wait_for_stage(&domain, "navigation", Duration::from_secs(30));
     wait_for_navigation(&domain, 2.0, Duration::from_secs(60));
@@ -335,45 +218,15 @@ fn a_stage_killed_during_navigation_is_restarted_and_the_run_completes() {
             >= 1,
         "{summary}"
     );
-    let rows = read_csv(&out.path().join("solution.csv"));
-    let last_t: f64 = rows.last().unwrap()[0].parse().unwrap();
-    assert!(last_t > 7.9, "run did not complete: last row at {last_t} s");
+    assert_eq!(summary["samples"]["lost"], 0, "{summary}");
+    // The whole file, not just its end: a reset to the start would look right at a
+    // stationary site.
+    let solution = std::fs::read(out.path().join("solution.csv")).unwrap();
+    assert!(
+        solution == reference,
+        "the solution differs after the restart"
+    );
     assert_clean(&domain);
-}
-
-/// Watches the domain's navigation solutions until one reaches `t_s` of sample time.
-fn wait_for_navigation(domain: &ins_runtime::Domain, t_s: f64, timeout: Duration) {
-    use ins_messages::topics::NavigationTopic;
-    let opts =
-        ins_runtime::StageOptions::new(ins_messages::StageId::Tool, "test-watch", domain.clone());
-    let watcher = ins_runtime::Stage::new(opts).unwrap();
-    let nav = watcher.subscriber::<NavigationTopic>().unwrap();
-    nav.connect(timeout).unwrap();
-    let deadline = std::time::Instant::now() + timeout;
-    while std::time::Instant::now() < deadline {
-        if let Some(n) = nav.receive_timeout(Duration::from_millis(100)).unwrap()
-            && n.header.sensor_time_ns as f64 * 1e-9 >= t_s
-        {
-            return;
-        }
-    }
-    panic!("navigation never reached {t_s} s");
-}
-
-fn wait_for_stage(domain: &ins_runtime::Domain, stage: &str, timeout: Duration) -> u32 {
-    let deadline = std::time::Instant::now() + timeout;
-    let exe = format!("ins-{stage}");
-    loop {
-        if let Some((pid, _)) = processes_in_domain(domain)
-            .into_iter()
-            .find(|(_, args)| args[0].ends_with(&exe))
-        {
-            return pid;
-        }
-        assert!(std::time::Instant::now() < deadline, "{exe} never started");
-        // Bounded poll of /proc for the stage to appear.
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 #[test]
@@ -411,30 +264,42 @@ fn bad_launch_files_are_rejected_with_the_key_named() {
 }
 
 #[test]
-fn a_stopped_imu_stream_ends_the_run_in_a_fault_and_everything_is_reaped() {
+fn a_stopped_driver_is_restarted_and_the_solution_is_unchanged() {
+    let run = |domain: &ins_runtime::Domain, out: &Path| paced_run(domain, out, 6, &[]);
+    let reference = {
+        let domain = unique_domain("stopref");
+        let _g = DomainGuard(domain.clone());
+        let out = tempfile::tempdir().unwrap();
+        let (status, lines) = run(&domain, out.path()).wait_exit(LONG);
+        assert!(status.success(), "{lines:?}");
+        assert_clean(&domain);
+        std::fs::read(out.path().join("solution.csv")).unwrap()
+    };
     let domain = unique_domain("imustop");
     let _g = DomainGuard(domain.clone());
     let out = tempfile::tempdir().unwrap();
-    let mut p = paced_run(
-        &domain,
-        out.path(),
-        60,
-        &["--set", "mode_plan.imu_stopped_ms=1000"],
-    );
+    let mut p = run(&domain, out.path());
     let driver = wait_for_stage(&domain, "driver", Duration::from_secs(30));
     wait_for_navigation(&domain, 1.0, Duration::from_secs(60));
-    // The sensor hangs: the driver process stops (SIGSTOP) without exiting.
+    // The driver hangs (SIGSTOP) beyond the stale limit: the supervisor kills it, and its
+    // successor resumes where it stopped.
     // SAFETY: kill(2) on the pid of this test's driver.
     unsafe {
         libc::kill(driver as i32, libc::SIGSTOP);
     }
-    let (status, _) = p.wait_exit(LONG);
-    assert_eq!(status.code(), Some(1));
+    let (status, lines) = p.wait_exit(LONG);
+    assert!(status.success(), "{status}: {lines:?}");
     let summary = read_summary(out.path());
-    let fault = summary["fault"].as_str().unwrap_or_default();
-    assert!(fault.contains("IMU stream stopped"), "{summary}");
-    // What was computed before the stop is kept.
-    assert!(read_csv(&out.path().join("solution.csv")).len() >= 10);
+    assert!(
+        summary["stages"]["driver"]["restarts"].as_u64().unwrap() >= 1,
+        "{summary}"
+    );
+    assert_eq!(summary["samples"]["lost"], 0, "{summary}");
+    let solution = std::fs::read(out.path().join("solution.csv")).unwrap();
+    assert!(
+        solution == reference,
+        "the solution differs after the driver's restart"
+    );
     assert_clean(&domain);
 }
 
@@ -465,6 +330,7 @@ fn the_laser_gyro_recording_aligns_through_the_whole_system() {
         // Every sample of the recording went through, none lost.
         assert_eq!(summary["samples"]["read"], 184_718);
         assert_eq!(summary["samples"]["processed"], 184_718);
+        assert_eq!(summary["samples"]["lost"], 0);
         assert_eq!(summary["samples"]["dropped"], 0);
         assert_clean(&domain);
     }
