@@ -19,8 +19,8 @@ pub enum Reaction {
         /// First sample in mode Fault.
         from_seq: u64,
     },
-    /// Kill this stage (if it runs): it is stale.
-    Kill(StageId),
+    /// Kill this stage if it still runs as process `pid`: it is stale.
+    Kill(StageId, u32),
 }
 
 /// Follows the health status and keeps the last one.
@@ -60,7 +60,7 @@ impl HealthReactions {
                     && sh.state != StageState::Finished as u32
                     && let Some(id) = StageId::from_wire(i as u16)
                 {
-                    out.push(Reaction::Kill(id));
+                    out.push(Reaction::Kill(id, sh.pid));
                 }
             }
         }
@@ -98,7 +98,7 @@ mod tests {
                     reason: "health: the IMU stream stopped".into(),
                     from_seq: 42
                 },
-                Reaction::Kill(StageId::Attitude)
+                Reaction::Kill(StageId::Attitude, 0)
             ]
         );
         // Already faulted, or the navigation ended: no second fault.

@@ -549,9 +549,11 @@ impl<'a> Supervisor<'a> {
                     let cmd = self.commander.command(Mode::Fault, from_seq, None);
                     self.last_command = Some(cmd);
                 }
-                Reaction::Kill(id) => {
+                Reaction::Kill(id, pid) => {
+                    // Only the process the health stage judged: a successor that has not sent
+                    // its first heartbeat yet is not its stale predecessor.
                     if let Some(c) = self.children.get(id.name())
-                        && c.is_running()
+                        && c.pid() == Some(pid)
                     {
                         eprintln!(
                             "ins: stage {} is stale (no heartbeat); killing it",
