@@ -278,13 +278,21 @@ fn log_command(stage: &Stage, imu_seq: u64, event: &CommandEvent) {
 
 type BoxError = Box<dyn std::error::Error + Send + Sync>;
 
+/// The stage logic, fresh, from the command line (also for the in-process composition).
+pub fn fresh_logic(cli: &Cli) -> Result<AlignmentLogic, Box<dyn std::error::Error>> {
+    let site = Site::from_degrees(cli.lat, cli.lon, cli.height);
+    let aligner = AnyAligner::by_name(&cli.aligner, site, cli.grade.config())?;
+    Ok(AlignmentLogic::new(
+        aligner,
+        Sequencer::new(cli.checkpoint_s)?,
+    ))
+}
+
 /// Runs the stage until the end of its input or a termination signal. Started with
 /// `--restore`, it resumes from its predecessor's checkpoint (README "Recovery").
 pub fn run(cli: &Cli) -> Result<RunEnd, Box<dyn std::error::Error>> {
     let options = cli.stage.init(StageId::Alignment);
-    let site = Site::from_degrees(cli.lat, cli.lon, cli.height);
-    let aligner = AnyAligner::by_name(&cli.aligner, site, cli.grade.config())?;
-    let fresh = AlignmentLogic::new(aligner, Sequencer::new(cli.checkpoint_s)?);
+    let fresh = fresh_logic(cli)?;
     let stage = Stage::new(options)?;
     let output = stage.publisher::<AlignmentTopic>()?;
     let corrected: Input<CorrectedImuTopic> = stage.subscriber()?;

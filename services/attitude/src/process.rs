@@ -101,9 +101,9 @@ pub struct FeedbackTimeout {
 
 type HandlerError = Box<dyn std::error::Error + Send + Sync>;
 
-/// Runs the stage until the end of its IMU input or a termination signal.
-pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
-    let opts = AttitudeOptions {
+/// The stage logic's options from the command line (also for the in-process composition).
+pub fn options(cli: &Cli) -> AttitudeOptions {
+    AttitudeOptions {
         config: StrapdownConfig {
             mechanization: cli.mechanization.into(),
             coning: cli.coning.into(),
@@ -111,7 +111,12 @@ pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
         },
         feedback_lag: cli.feedback_lag as usize,
         ..AttitudeOptions::default()
-    };
+    }
+}
+
+/// Runs the stage until the end of its IMU input or a termination signal.
+pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
+    let opts = options(cli);
     let stage = Stage::new(cli.stage.init(StageId::Attitude))?;
     let output = stage.publisher::<AttitudeTopic>()?;
     let imu = stage.subscriber::<CorrectedImuTopic>()?;

@@ -164,16 +164,21 @@ pub enum CalibrationStageError {
     Restore(#[from] ins_runtime::CheckpointError),
 }
 
-/// Runs the stage; `Ok` at the end of stream or on SIGINT/SIGTERM.
-pub fn run(cli: &CalibrationCli) -> Result<RunEnd, CalibrationStageError> {
-    let mut compensator = match &cli.calibration {
+/// The per-sample work from the command line (also for the in-process composition).
+pub fn compensator(cli: &CalibrationCli) -> Result<Compensator, crate::model::CalibrationError> {
+    Ok(match &cli.calibration {
         Some(path) => {
             let calibration = Calibration::load(path)?;
             let id = fingerprint(&calibration);
             Compensator::new(calibration, id)
         }
         None => Compensator::identity(),
-    };
+    })
+}
+
+/// Runs the stage; `Ok` at the end of stream or on SIGINT/SIGTERM.
+pub fn run(cli: &CalibrationCli) -> Result<RunEnd, CalibrationStageError> {
+    let mut compensator = compensator(cli)?;
     let stage = Stage::new(cli.stage.init(StageId::Calibration))?;
     let output = stage.publisher::<CorrectedImuTopic>()?;
     let input = stage.subscriber::<RawImuTopic>()?;

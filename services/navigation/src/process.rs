@@ -70,8 +70,8 @@ pub struct Cli {
 
 type HandlerError = Box<dyn std::error::Error + Send + Sync>;
 
-/// Runs the stage until the end of its attitude input or a termination signal.
-pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
+/// The stage logic's options from the command line (also for the in-process composition).
+pub fn options(cli: &Cli) -> Result<NavigationOptions, ProcessError> {
     for (name, v) in [
         ("--baro-time-constant-s", cli.baro_time_constant_s),
         ("--aiding-timeout-s", cli.aiding_timeout_s),
@@ -82,7 +82,7 @@ pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
             )));
         }
     }
-    let opts = NavigationOptions {
+    Ok(NavigationOptions {
         config: StrapdownConfig {
             mechanization: cli.mechanization.into(),
             baro_time_constant_s: cli.baro_time_constant_s,
@@ -92,7 +92,12 @@ pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
         baro: cli.baro,
         republish: cli.republish as usize,
         ..NavigationOptions::default()
-    };
+    })
+}
+
+/// Runs the stage until the end of its attitude input or a termination signal.
+pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
+    let opts = options(cli)?;
     let stage = Stage::new(cli.stage.init(StageId::Navigation))?;
     let output = stage.publisher::<NavigationTopic>()?;
     let attitude = stage.subscriber::<AttitudeTopic>()?;

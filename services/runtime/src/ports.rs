@@ -129,6 +129,11 @@ fn explain_open_error(e: OoCErr, fingerprint: &str) -> String {
     }
 }
 
+/// Retries of a full subscriber spent yielding before each retry sleeps [`BACKPRESSURE_NAP`].
+const SPIN_RETRIES: u64 = 8;
+/// Sleep between retries of a full subscriber: a queue of 512 samples drains for far longer.
+const BACKPRESSURE_NAP: Duration = Duration::from_micros(50);
+
 /// Sends of one sample again after an interrupted wait, at most.
 const SEND_RETRIES: u32 = 100;
 
@@ -207,6 +212,12 @@ impl<T: Topic> Output<T> {
                             handler_shared.blocked_since_ns.store(0, Ordering::Relaxed);
                             BackpressureAction::DiscardData
                         } else {
+                            if info.retries >= SPIN_RETRIES {
+                                // iceoryx2 would yield ten thousand times before it sleeps:
+                                // on two cores that steals the time of the very consumer
+                                // this publisher waits for. A short sleep lets it run.
+                                std::thread::sleep(BACKPRESSURE_NAP);
+                            }
                             if info.retries == 0
                                 || handler_shared.blocked_since_ns.load(Ordering::Relaxed) == 0
                             {

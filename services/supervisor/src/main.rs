@@ -5,6 +5,7 @@ mod accounting;
 mod checkpoints;
 mod commander;
 mod commands;
+mod inprocess;
 mod janitor;
 mod launch;
 mod output;

@@ -335,3 +335,43 @@ fn the_laser_gyro_recording_aligns_through_the_whole_system() {
         assert_clean(&domain);
     }
 }
+
+#[test]
+fn the_in_process_composition_gives_the_same_solution() {
+    let imu = fixture("static.csv").display().to_string();
+    let lasergyro = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/psins-lasergyro/lasergyro.imu")
+        .display()
+        .to_string();
+    let mut sim = FAST.to_vec();
+    sim.insert(0, "run");
+    let mut fixture_run = static_fixture_run(&imu);
+    fixture_run.extend(["--initial-attitude", "2,-1,30"]);
+    let cases: Vec<(&str, Vec<&str>)> = vec![
+        ("simulation", sim),
+        ("fixture", fixture_run),
+        ("lasergyro", vec!["run", "--imu", &lasergyro]),
+    ];
+    for (name, args) in cases {
+        let mut outputs = Vec::new();
+        for in_process in [false, true] {
+            let domain = unique_domain("inproc");
+            let _g = DomainGuard(domain.clone());
+            let out = tempfile::tempdir().unwrap();
+            let out_s = out.path().display().to_string();
+            let mut a = args.clone();
+            a.extend(["--out", &out_s]);
+            if in_process {
+                a.push("--in-process");
+            }
+            run_ok(&domain, &a);
+            outputs.push(std::fs::read(out.path().join("solution.csv")).unwrap());
+            assert_clean(&domain);
+        }
+        assert!(outputs[0].len() > 1000, "{name}");
+        assert!(
+            outputs[0] == outputs[1],
+            "{name}: the in-process solution.csv differs from the pipeline's"
+        );
+    }
+}

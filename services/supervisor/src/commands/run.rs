@@ -86,6 +86,10 @@ pub struct RunArgs {
     /// Pace the replay at the sensor rate.
     #[arg(long)]
     pub realtime: bool,
+    /// Run every stage's logic in this one process, without shared memory (offline replays;
+    /// the same solution.csv, byte for byte).
+    #[arg(long, conflicts_with = "resume")]
+    pub in_process: bool,
     /// Write DIR/solution.csv and DIR/summary.json.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -258,6 +262,7 @@ pub fn run(args: RunArgs) -> Result<(), crate::Failure> {
     let opts = RunOptions {
         initial_attitude,
         initial_velocity,
+        in_process: args.in_process,
         stored: Some(StoredRun {
             origin,
             text,
@@ -299,6 +304,7 @@ fn resume(dir: &Path) -> Result<(), crate::Failure> {
     let opts = RunOptions {
         initial_attitude: stored.initial_attitude,
         initial_velocity: stored.initial_velocity,
+        in_process: false,
         stored: None,
         resume: Some(state),
     };
@@ -309,7 +315,12 @@ fn start(plan: &crate::launch::LaunchPlan, opts: &RunOptions) -> Result<(), crat
     if let Some(dir) = &plan.output_dir {
         prepare_output(dir).map_err(|e| e.to_string())?;
     }
-    crate::run::run(plan, opts).map(|_| ()).map_err(|e| {
+    let result = if opts.in_process {
+        crate::inprocess::run(plan, opts)
+    } else {
+        crate::run::run(plan, opts)
+    };
+    result.map(|_| ()).map_err(|e| {
         let status = match e {
             crate::run::RunFailure::Lost { .. } => crate::EXIT_LOST,
             _ => 1,

@@ -37,6 +37,8 @@ pub struct RunOptions {
     pub initial_attitude: Option<[f64; 3]>,
     /// Initial velocity East, North, Up [m/s] with `initial_attitude`.
     pub initial_velocity: [f64; 3],
+    /// Everything in this process, without shared memory (`--in-process`).
+    pub in_process: bool,
     /// The plan and options as given, stored in `DIR/state/` for `--resume`.
     pub stored: Option<StoredRun>,
     /// Continue the persisted cut of a run whose supervisor was killed.
