@@ -50,6 +50,13 @@ enum Command {
     /// solution.csv, lose nothing and leave nothing behind.
     #[command(after_help = commands::soak::EXAMPLES)]
     Soak(commands::soak::SoakArgs),
+    /// Measure the pipeline on this machine: replay throughput (and the in-process
+    /// composition's), latency at 200 Hz against a bare iceoryx2 chain, CPU at 200 Hz, and
+    /// the cost of longer data.
+    Bench(commands::bench::BenchArgs),
+    /// One hop of the bench's bare chain (internal).
+    #[command(hide = true)]
+    BenchHop(commands::bench::HopArgs),
     /// Remove what dead runs left behind: the shared memory and iceoryx2 folders of every
     /// domain without a live process (a live run's are never touched).
     Clean {
@@ -89,7 +96,7 @@ pub const EXIT_LOST: u8 = 3;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if !matches!(cli.command, Command::Clean { .. }) {
+    if !matches!(cli.command, Command::Clean { .. } | Command::BenchHop(_)) {
         // What killed runs left behind goes with the next command (a domain idle for 2 s
         // without a live process: one just being created is left alone).
         for (domain, files) in
@@ -100,6 +107,8 @@ fn main() -> ExitCode {
     }
     let result: Result<(), Failure> = match cli.command {
         Command::Soak(args) => commands::soak::soak(args),
+        Command::Bench(args) => commands::bench::bench(args),
+        Command::BenchHop(args) => commands::bench::hop(args),
         Command::Clean { dry_run } => {
             commands::clean(dry_run);
             Ok(())

@@ -1,6 +1,8 @@
 //! One module per subcommand; each keeps its logic in the libraries and modules it calls.
 
+pub mod bench;
 pub mod calibrate;
+pub mod procs;
 pub mod run;
 pub mod soak;
 

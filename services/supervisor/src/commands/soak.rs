@@ -16,6 +16,7 @@ use ins_runtime::Domain;
 use rand::{Rng, SeedableRng};
 use serde_json::json;
 
+use super::procs::{rss_kb, shm_bytes, stages_of};
 use super::run::RunArgs;
 
 /// Examples shown after `ins soak --help`.
@@ -102,55 +103,6 @@ struct RunResult {
     residue: usize,
     max_shm_bytes: u64,
     faults: Vec<String>,
-}
-
-/// The processes of a domain: (pid, instance) of every stage.
-fn stages_of(domain: &Domain) -> Vec<(u32, String)> {
-    let mut found = Vec::new();
-    let Ok(entries) = std::fs::read_dir("/proc") else {
-        return found;
-    };
-    for e in entries.flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let Ok(cmdline) = std::fs::read(e.path().join("cmdline")) else {
-            continue;
-        };
-        let args: Vec<String> = cmdline
-            .split(|b| *b == 0)
-            .filter(|a| !a.is_empty())
-            .map(|a| String::from_utf8_lossy(a).into_owned())
-            .collect();
-        let in_domain = args
-            .windows(2)
-            .any(|w| w[0] == "--domain" && w[1] == domain.as_str());
-        let instance = args
-            .windows(2)
-            .find(|w| w[0] == "--instance")
-            .map(|w| w[1].clone());
-        if let (true, Some(i)) = (in_domain, instance) {
-            found.push((pid, i));
-        }
-    }
-    found
-}
-
-fn rss_kb(pid: u32) -> Option<u64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.split_whitespace().next()?.parse().ok())
-}
-
-fn shm_bytes(domain: &Domain) -> u64 {
-    ins_runtime::cleanup::leftover_files(domain)
-        .iter()
-        .filter(|p| p.starts_with("/dev/shm"))
-        .filter_map(|p| std::fs::metadata(p).ok())
-        .map(|m| m.len())
-        .sum()
 }
 
 fn signal(pid: u32, sig: i32) {

@@ -672,9 +672,16 @@ impl<'a> Supervisor<'a> {
         }
         if data_done {
             let since = *self.done_at.get_or_insert_with(Instant::now);
-            if self.children.all_exited() || since.elapsed() > FINISH_LIMIT {
-                return Flow::Finish;
+            // The stages exit on their own now; watch them closely rather than at the wait
+            // loop's deadline (bounded, and only at the very end of a run).
+            while !self.children.all_exited() && since.elapsed() <= FINISH_LIMIT {
+                self.poll_children();
+                if self.children.all_exited() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(2));
             }
+            return Flow::Finish;
         }
         Flow::Continue
     }

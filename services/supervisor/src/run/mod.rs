@@ -72,7 +72,11 @@ pub enum RunFailure {
 
 /// Runs a checked launch plan. Returns the summary JSON.
 pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, RunFailure> {
+    let t0 = std::time::Instant::now();
+    let mark =
+        |what: &str| tracing::debug!(elapsed_ms = t0.elapsed().as_secs_f64() * 1e3, "{what}");
     let domain = open_domain(plan)?;
+    mark("domain");
     let ports = Ports::open(plan, &domain)?;
     let aligning = opts.initial_attitude.is_none();
     let mut commander = Commander::new(&ports.mode, plan.site);
@@ -82,7 +86,9 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
         Some(_) => navigate_command(&mut commander, opts, false),
         None => navigate_command(&mut commander, opts, true),
     };
+    mark("ports");
     let mut children = start_stages(plan, aligning, resume.as_ref().map(|r| &r.restore))?;
+    mark("stages started");
     let simulated = matches!(plan.source, SourcePlan::Sim { .. });
     let stages = children.iter().count();
     let opened = ports
@@ -109,6 +115,7 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
         }
     };
     ports.stage.set_state(StageState::Ready);
+    mark("connected");
     let mut sup = Supervisor::new(plan, &domain, commander, children, writer, keeper, navigate);
     if let Some(r) = &resume {
         sup.apply(&r.snapshot, &ports);
@@ -121,7 +128,9 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     let end = ports
         .stage
         .run(&ports.wakeables(), |_wake| sup.step(&ports));
+    mark("data done");
     sup.stop(&ports);
+    mark("stages stopped");
     let interrupted = match end {
         Ok(ins_runtime::RunEnd::Terminated) => true,
         Ok(_) => false,
@@ -153,6 +162,7 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     drop(sup);
     drop(ports);
     remove_domain(&domain);
+    mark("domain removed");
     result.map(|()| summary)
 }
 

@@ -40,11 +40,16 @@ impl Ports {
     /// Creates the supervisor's node (the one that cleans up dead nodes) and its ports.
     pub fn open(plan: &LaunchPlan, domain: &Domain) -> Result<Ports, RunFailure> {
         let mut options = StageOptions::new(StageId::Supervisor, "supervisor", domain.clone());
-        options.cleans_up = true;
+        options.cleans_up = false;
         options.heartbeat_period = Duration::from_millis(plan.runtime.heartbeat_ms);
         options.lossless_give_up = Duration::from_millis(plan.runtime.lossless_give_up_ms);
         let setup = |e: ins_runtime::SetupError| RunFailure::Setup(e.to_string());
+        let t0 = std::time::Instant::now();
         let stage = Stage::new(options).map_err(setup)?;
+        tracing::debug!(
+            elapsed_ms = t0.elapsed().as_secs_f64() * 1e3,
+            "supervisor stage"
+        );
         let alignment = stage.subscriber::<AlignmentTopic>().map_err(setup)?;
         // A restarted alignment repeats its last checkpoint report, to be answered again.
         alignment.deliver_duplicates(true);
