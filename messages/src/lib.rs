@@ -478,6 +478,16 @@ wire_type! {
         pub checkpoint_next: u64,
         /// The sample it resumed at from a checkpoint (0: fresh start).
         pub restored_next: u64,
+        /// IMU samples flagged [`IMU_GAP_BEFORE`] among those it took (the stage that takes the
+        /// raw IMU stream counts them).
+        pub imu_gaps: u64,
+        /// IMU samples flagged saturated or invalid among those it took.
+        pub imu_bad_status: u64,
+        /// Latency from the driver's publishing of the IMU sample to this stage's taking of
+        /// the sample derived from it, p50 over its last 1024 samples [ns] (0: none).
+        pub latency_p50_ns: u64,
+        /// The same, p99 [ns].
+        pub latency_p99_ns: u64,
     }
 }
 

@@ -600,6 +600,8 @@ fn wire_bytes<S: serde::Serialize>(stage: StageId, state: &S) -> usize {
             errors: big,
             undelivered: big,
             duplicates: big,
+            imu_gaps: big,
+            imu_bad_status: big,
         },
         outputs: vec![(name("navigation/solution"), big)],
         inputs: ["imu/corrected", "supervisor/mode", "navigation/solution"]

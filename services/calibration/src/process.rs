@@ -212,6 +212,10 @@ pub fn run(cli: &CalibrationCli) -> Result<RunEnd, CalibrationStageError> {
                 output.publish(compensator.end_of_stream(&raw))?;
                 return Ok(Flow::Finish);
             }
+            stage.note_imu_status(
+                raw.status & ins_messages::IMU_GAP_BEFORE != 0,
+                raw.status & (ins_messages::IMU_SATURATED | IMU_INVALID) != 0,
+            );
             let (out, invalid) = compensator.step(&raw);
             if invalid {
                 stage.count_error();

@@ -4,7 +4,9 @@
 //! the receipt time (CLOCK_MONOTONIC ns, the clock every stage stamps its headers with), and
 //! asked for a [`HealthStatus`] at any time with [`HealthMonitor::status`]. It watches
 //!
-//! - the raw IMU stream: samples seen, the rate over the last [`RATE_WINDOW`] sample times,
+//! - the raw IMU stream, as the calibration stage's heartbeats report it (the monitor does not
+//!   read the samples themselves: it would be one more consumer of every sample), or sample by
+//!   sample: samples seen, the rate over the last [`RATE_WINDOW`] sample times,
 //!   gaps (samples flagged [`IMU_GAP_BEFORE`] count one each; a jump of `imu_seq` counts the
 //!   number of missing samples), saturated or invalid samples, and whether it stopped (no
 //!   sample for longer than the timeout, wall clock, after the first one and before its end
@@ -12,9 +14,10 @@
 //! - the heartbeats of every stage, per [`StageId`] slot: a stage seen once is stale when its
 //!   last heartbeat is older than the limit, unless it reported Finished; any stage's
 //!   `dropped` counter above zero is a problem;
-//! - the navigation solutions: end-to-end latency = receipt time − `origin_mono_ns` (the
-//!   driver's publish time of the IMU sample), p50 and p99 over the last [`LATENCY_WINDOW`]
-//!   solutions, against a limit.
+//! - the end-to-end latency: as the navigation stage's heartbeat reports it (the driver's
+//!   publishing of an IMU sample to the navigation's taking of the attitude sample from it,
+//!   p50 and p99 over its last 1024 samples), or from solutions (receipt time −
+//!   `origin_mono_ns`) over the last [`LATENCY_WINDOW`], against a limit.
 //!
 //! Level: [`HEALTH_FAULT`] when the IMU stopped or a stage is stale, [`HEALTH_DEGRADED`] for
 //! any other problem, else [`HEALTH_OK`]. Gap, status and drop problems are counted since the
@@ -122,20 +125,6 @@ struct Slot {
     running_since_ns: u64,
 }
 
-/// What a checkpoint of the monitor holds: the IMU stream's counts (the windows of rates and
-/// latencies fill again, and the heartbeats come again).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
-pub struct MonitorCheckpoint {
-    /// IMU samples seen.
-    pub imu_samples: u64,
-    /// Gaps counted.
-    pub imu_gaps: u64,
-    /// Saturated or invalid samples.
-    pub imu_bad_status: u64,
-    /// The next `imu_seq` expected.
-    pub next_imu_seq: Option<u64>,
-}
-
 /// The health logic (see the crate docs).
 #[derive(Debug, Clone)]
 pub struct HealthMonitor {
@@ -148,6 +137,12 @@ pub struct HealthMonitor {
     last_imu_receipt_ns: u64,
     imu_ended: bool,
     times: Ring<i64, RATE_WINDOW>,
+    /// The `imu_seq` with each time of `times`, when fed by heartbeats.
+    seqs: Ring<u64, RATE_WINDOW>,
+    /// Whether the rate comes from heartbeats (`seqs`) rather than every sample.
+    progress_rate: bool,
+    /// The navigation stage's own latency percentiles, when it reports them.
+    reported_latency: Option<(u64, u64)>,
     latencies: Ring<u64, LATENCY_WINDOW>,
     scratch: Vec<u64>,
     stages: [Slot; HEALTH_STAGE_SLOTS],
@@ -166,6 +161,9 @@ impl HealthMonitor {
             last_imu_receipt_ns: 0,
             imu_ended: false,
             times: Ring::new(),
+            seqs: Ring::new(),
+            progress_rate: false,
+            reported_latency: None,
             latencies: Ring::new(),
             scratch: Vec::with_capacity(LATENCY_WINDOW),
             stages: [Slot::default(); HEALTH_STAGE_SLOTS],
@@ -175,25 +173,6 @@ impl HealthMonitor {
     /// The limits in use.
     pub fn config(&self) -> &HealthConfig {
         &self.config
-    }
-
-    /// The state a checkpoint holds.
-    pub fn checkpoint(&self) -> MonitorCheckpoint {
-        MonitorCheckpoint {
-            imu_samples: self.imu_samples,
-            imu_gaps: self.imu_gaps,
-            imu_bad_status: self.imu_bad_status,
-            next_imu_seq: self.next_imu_seq,
-        }
-    }
-
-    /// Resumes the counts of a checkpoint at `now_ns` (the stream's silence counts from then).
-    pub fn restore(&mut self, c: MonitorCheckpoint, now_ns: u64) {
-        self.last_imu_receipt_ns = now_ns;
-        self.imu_samples = c.imu_samples;
-        self.imu_gaps = c.imu_gaps;
-        self.imu_bad_status = c.imu_bad_status;
-        self.next_imu_seq = c.next_imu_seq;
     }
 
     /// Whether the IMU stream's end-of-stream sample was seen.
@@ -224,8 +203,44 @@ impl HealthMonitor {
         self.times.push(h.sensor_time_ns);
     }
 
-    /// A heartbeat received at `now_ns`; its age counts from its publish time.
+    /// The raw IMU stream as the stage that takes it (calibration) reports it in its heartbeat:
+    /// how far it is (`header.imu_seq`, the sample time), the gaps (flagged, and samples missing
+    /// on the way to it) and the flagged samples; its end once it has finished. The same counts
+    /// as [`HealthMonitor::on_imu`] for every sample, at the heartbeat's rate.
+    pub fn on_imu_progress(&mut self, hb: &Heartbeat, now_ns: u64) {
+        let h = hb.header;
+        let finished = hb.state == StageState::Finished as u32;
+        if hb.received == 0 {
+            return;
+        }
+        let seen = if finished { h.imu_seq } else { h.imu_seq + 1 };
+        if seen > self.imu_samples || self.imu_samples == 0 {
+            self.last_imu_receipt_ns = now_ns;
+            self.times.push(h.sensor_time_ns);
+            self.seqs.push(h.imu_seq);
+        }
+        self.imu_samples = self.imu_samples.max(seen);
+        self.last_imu = Header {
+            imu_seq: h.imu_seq.saturating_sub(u64::from(finished)),
+            ..h
+        };
+        self.imu_gaps = self.imu_gaps.max(hb.imu_gaps + hb.lost_hop);
+        self.imu_bad_status = self.imu_bad_status.max(hb.imu_bad_status);
+        self.imu_ended |= finished;
+        self.progress_rate = true;
+    }
+
+    /// A heartbeat received at `now_ns`; its age counts from its publish time. The IMU stream's
+    /// figures come with the calibration stage's ([`HealthMonitor::on_imu_progress`]), the
+    /// end-to-end latency with the navigation stage's.
     pub fn on_heartbeat(&mut self, hb: &Heartbeat, now_ns: u64) {
+        match StageId::from_wire(hb.header.stage) {
+            Some(StageId::Calibration) => self.on_imu_progress(hb, now_ns),
+            Some(StageId::Navigation) if hb.latency_p99_ns > 0 => {
+                self.reported_latency = Some((hb.latency_p50_ns, hb.latency_p99_ns));
+            }
+            _ => {}
+        }
         let Some(slot) = self.stages.get_mut(usize::from(hb.header.stage)) else {
             return;
         };
@@ -356,6 +371,14 @@ impl HealthMonitor {
 
     /// Sample rate from the sample times of the window [Hz]; 0 with fewer than two samples.
     fn imu_rate_hz(&self) -> f64 {
+        if self.progress_rate {
+            return match (self.times.ends(), self.seqs.ends()) {
+                (Some((t0, t1)), Some((s0, s1))) if t1 > t0 && s1 > s0 => {
+                    (s1 - s0) as f64 / ((t1 - t0) as f64 * 1e-9)
+                }
+                _ => 0.0,
+            };
+        }
         match self.times.ends() {
             Some((oldest, newest)) if self.times.len >= 2 && newest > oldest => {
                 (self.times.len - 1) as f64 / ((newest - oldest) as f64 * 1e-9)
@@ -366,6 +389,9 @@ impl HealthMonitor {
 
     /// Nearest-rank p50 and p99 of the latency window; zeros when empty.
     fn latency_percentiles(&mut self) -> (u64, u64) {
+        if let Some(l) = self.reported_latency {
+            return l;
+        }
         let n = self.latencies.len;
         if n == 0 {
             return (0, 0);
@@ -548,6 +574,45 @@ mod tests {
         let s = m.status(2 * MS);
         assert_eq!(s.problems, PROBLEM_DROPPED);
         assert_eq!(s.stages[slot(StageId::Attitude)].dropped, 3);
+    }
+
+    #[test]
+    fn the_imu_stream_from_the_calibration_stage_heartbeats() {
+        let mut m = HealthMonitor::new(config());
+        let cal = |seq: u64, t_ms: i64, state: StageState, gaps: u64, hop: u64| {
+            let mut hb = beat(StageId::Calibration, 0, state);
+            hb.header.imu_seq = seq;
+            hb.header.sensor_time_ns = t_ms * MS as i64;
+            hb.received = seq + 1;
+            hb.imu_gaps = gaps;
+            hb.lost_hop = hop;
+            hb.imu_bad_status = 1;
+            hb
+        };
+        // 200 Hz: 20 samples per 100 ms of sample time.
+        m.on_heartbeat(&cal(99, 500, StageState::Running, 0, 0), 100 * MS);
+        m.on_heartbeat(&cal(119, 600, StageState::Running, 2, 1), 200 * MS);
+        let s = m.status(300 * MS);
+        assert_eq!(s.imu_samples, 120);
+        assert!((s.imu_rate_hz - 200.0).abs() < 1e-9, "{}", s.imu_rate_hz);
+        assert_eq!((s.imu_gaps, s.imu_bad_status), (3, 1));
+        // No progress for the timeout: stopped.
+        assert_eq!(m.status(1200 * MS).problems & PROBLEM_IMU_STOPPED, 0);
+        assert_ne!(m.status(1200 * MS + 1).problems & PROBLEM_IMU_STOPPED, 0);
+        // The stage finished: the stream ended at its end-of-stream sample (one past the last).
+        m.on_heartbeat(&cal(200, 1000, StageState::Finished, 2, 1), 1300 * MS);
+        assert!(m.imu_ended());
+        let s = m.end_of_stream_status(9000 * MS);
+        assert_eq!((s.imu_samples, s.header.imu_seq), (200, 200));
+        assert_eq!(s.problems & PROBLEM_IMU_STOPPED, 0);
+        // The navigation stage's latency percentiles.
+        let mut nav = beat(StageId::Navigation, 0, StageState::Running);
+        nav.latency_p50_ns = 2 * MS;
+        nav.latency_p99_ns = 30 * MS;
+        m.on_heartbeat(&nav, 0);
+        let s = m.status(9000 * MS);
+        assert_eq!((s.latency_p50_ns, s.latency_p99_ns), (2 * MS, 30 * MS));
+        assert_ne!(s.problems & PROBLEM_LATENCY, 0);
     }
 
     #[test]

@@ -1,18 +1,17 @@
-//! The `ins-health` process: subscribes to `ins/v1/imu/raw` (its main input, part of the
-//! lossless chain, so the work per sample is a few counters), `ins/v1/health/heartbeat` and
-//! `ins/v1/navigation/solution`, and publishes a [`HealthStatus`] on `ins/v1/health/status`
-//! on every heartbeat period of the stage, and a last one flagged end of stream when the raw
-//! IMU stream ends (then it reports Finished and exits 0).
-//!
-//! Only the raw IMU publisher is waited for at start; heartbeats and navigation solutions are
-//! taken whenever their publishers appear.
+//! The `ins-health` process: subscribes to `ins/v1/health/heartbeat` only (the IMU stream's
+//! figures come with the calibration stage's heartbeats, the latency with the navigation
+//! stage's: the monitor is not one more consumer of every sample), and publishes a
+//! [`HealthStatus`] on `ins/v1/health/status` on every heartbeat period of the stage, and a
+//! last one flagged end of stream when the raw IMU stream has ended (the calibration stage
+//! finished); then it reports Finished and exits 0. It keeps no state a successor would need:
+//! the counters it reports are the stages' own.
 
 use std::time::Duration;
 
 use clap::Parser;
 use ins_messages::StageId;
-use ins_messages::topics::{HealthTopic, HeartbeatTopic, NavigationTopic, RawImuTopic};
-use ins_messages::{HEADER_CUT, StageState};
+use ins_messages::StageState;
+use ins_messages::topics::{HealthTopic, HeartbeatTopic};
 use ins_runtime::{Flow, ReceiveError, RunEnd, Stage, StageArgs, mono_ns};
 
 use crate::{HealthConfig, HealthMonitor};
@@ -75,29 +74,13 @@ pub enum HealthStageError {
     Restore(#[from] ins_runtime::CheckpointError),
 }
 
-/// Version of the checkpoint state ([`crate::MonitorCheckpoint`]).
-pub const STATE_FORMAT: u32 = 1;
-
 /// Runs the stage; `Ok` at the end of the raw IMU stream or on SIGINT/SIGTERM.
 pub fn run(cli: &HealthCli) -> Result<RunEnd, HealthStageError> {
     let mut monitor = HealthMonitor::new(cli.config());
     let stage = Stage::new(cli.stage.init(StageId::Health))?;
     let output = stage.publisher::<HealthTopic>()?;
-    let imu = stage.subscriber::<RawImuTopic>()?;
     let heartbeats = stage.subscriber::<HeartbeatTopic>()?;
-    let navigation = stage.subscriber::<NavigationTopic>()?;
-    if let Some(r) = stage.restore(STATE_FORMAT)? {
-        monitor.restore(r.state, mono_ns());
-    }
     let connect_timeout = Duration::from_secs_f64(cli.connect_timeout_s.max(0.0));
-    match imu.connect(connect_timeout) {
-        Ok(()) => {}
-        Err(ReceiveError::Interrupted) => return Ok(RunEnd::Terminated),
-        Err(e) => {
-            stage.set_state(StageState::Failed);
-            return Err(e.into());
-        }
-    }
     stage.set_state(StageState::Ready);
     match stage.wait_for_consumers(&[&output], connect_timeout) {
         Ok(()) => {}
@@ -106,27 +89,13 @@ pub fn run(cli: &HealthCli) -> Result<RunEnd, HealthStageError> {
     }
     let period_ns = stage.options().heartbeat_period.as_nanos() as u64;
     let mut last_status_ns = 0u64;
-    let end = stage.run(&[&imu, &heartbeats, &navigation], |_wake| {
+    let end = stage.run(&[&heartbeats], |_wake| {
         let now = mono_ns();
         while let Some(hb) = heartbeats.receive()? {
             monitor.on_heartbeat(&hb, now);
         }
-        while let Some(solution) = navigation.receive()? {
-            monitor.on_navigation(&solution, mono_ns());
-        }
-        let mut ended = false;
-        while let Some(sample) = imu.receive()? {
-            monitor.on_imu(&sample, now);
-            if sample.header.is_end_of_stream() {
-                ended = true;
-                break;
-            }
-            if sample.header.flags & HEADER_CUT != 0 {
-                stage.checkpoint(&imu, &sample.header, STATE_FORMAT, &monitor.checkpoint())?;
-            }
-        }
         let now = mono_ns();
-        if ended {
+        if monitor.imu_ended() {
             output.publish(monitor.end_of_stream_status(now))?;
             return Ok(Flow::Finish);
         }

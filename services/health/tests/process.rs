@@ -1,6 +1,7 @@
-//! Multi-process test of the `ins-health` binary: this test plays a driver (raw IMU samples
-//! and heartbeats) and a calibration stage (heartbeats only), hangs and stops each in turn,
-//! and reads the health status over real shared memory.
+//! Multi-process test of the `ins-health` binary: this test plays a driver (raw IMU samples),
+//! a calibration stage (which takes them: its heartbeats tell the monitor how far the stream
+//! is) and an alignment stage, hangs and stops them in turn, and reads the health status over
+//! real shared memory.
 
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -35,12 +36,32 @@ impl FakeDriver {
     }
 }
 
+/// The stage that takes the raw IMU stream (its heartbeats carry how far the stream is).
+struct FakeCalibration {
+    stage: Stage,
+    input: Input<RawImuTopic>,
+}
+
+impl FakeCalibration {
+    fn take(&self) -> bool {
+        let mut ended = false;
+        while let Some(s) = self.input.receive().unwrap() {
+            ended |= s.header.is_end_of_stream();
+        }
+        if ended {
+            self.stage.set_state(StageState::Finished);
+        }
+        ended
+    }
+}
+
 /// Runs the fake stages (pacing the IMU at its sample rate) until a health status satisfies
-/// `done`, which it returns. `imu`: publish IMU samples; `cal`: the calibration stage that
-/// heartbeats, if still alive.
+/// `done`, which it returns. `imu`: publish IMU samples; `other`: a stage that stays alive
+/// (its main thread makes progress) if given.
 fn run_until(
     drv: &mut FakeDriver,
-    cal: Option<&Stage>,
+    cal: &FakeCalibration,
+    other: Option<&Stage>,
     imu: bool,
     health: &Input<HealthTopic>,
     what: &str,
@@ -53,7 +74,9 @@ fn run_until(
             drv.publish_one();
         }
         drv.stage.heartbeat_if_due();
-        if let Some(c) = cal {
+        cal.take();
+        cal.stage.heartbeat_if_due();
+        if let Some(c) = other {
             c.heartbeat_if_due();
         }
         while let Some(s) = health.receive().unwrap() {
@@ -70,19 +93,27 @@ fn run_until(
 fn reports_a_stale_stage_then_a_stopped_imu_then_ends_with_the_stream() {
     let domain = unique_domain("health");
     let _guard = DomainGuard(domain.clone());
-    let mut options = StageOptions::new(StageId::Driver, "fakedriver", domain.clone());
-    options.heartbeat_period = Duration::from_millis(50);
-    let stage = Stage::new(options).unwrap();
-    let output = stage.publisher::<RawImuTopic>().unwrap();
+    let stage = |id: StageId, name: &str| {
+        let mut o = StageOptions::new(id, name, domain.clone());
+        o.heartbeat_period = Duration::from_millis(50);
+        Stage::new(o).unwrap()
+    };
+    let drv_stage = stage(StageId::Driver, "fakedriver");
+    let output = drv_stage.publisher::<RawImuTopic>().unwrap();
     let mut drv = FakeDriver {
-        stage,
+        stage: drv_stage,
         output,
         seq: 0,
     };
-    let mut cal_options = StageOptions::new(StageId::Calibration, "fakecal", domain.clone());
-    cal_options.heartbeat_period = Duration::from_millis(50);
-    let cal = Stage::new(cal_options).unwrap();
-    cal.set_state(StageState::Running);
+    let cal_stage = stage(StageId::Calibration, "fakecal");
+    let cal = FakeCalibration {
+        input: cal_stage.subscriber::<RawImuTopic>().unwrap(),
+        stage: cal_stage,
+    };
+    cal.input.connect(LONG).unwrap();
+    cal.stage.set_state(StageState::Running);
+    let align = stage(StageId::Alignment, "fakealign");
+    align.set_state(StageState::Running);
     let monitor = Stage::new(StageOptions::new(StageId::Tool, "mon", domain.clone())).unwrap();
     let health: Input<HealthTopic> = monitor.subscriber::<HealthTopic>().unwrap();
 
@@ -100,17 +131,18 @@ fn reports_a_stale_stage_then_a_stopped_imu_then_ends_with_the_stream() {
     drv.stage.set_state(StageState::Running);
     health.connect(LONG).expect("health publisher");
 
-    // Everything alive: both stages seen and fresh, samples counted, no fault.
+    // Everything alive: the stages seen and fresh, samples counted, no fault.
     let s = run_until(
         &mut drv,
-        Some(&cal),
+        &cal,
+        Some(&align),
         true,
         &health,
-        "both stages seen",
+        "all stages seen",
         |s| {
             let d = s.stages[StageId::Driver as usize];
-            let c = s.stages[StageId::Calibration as usize];
-            d.seen == 1 && c.seen == 1 && s.imu_samples >= 20
+            let a = s.stages[StageId::Alignment as usize];
+            d.seen == 1 && a.seen == 1 && s.imu_samples >= 40 && s.imu_rate_hz > 0.0
         },
     );
     assert_eq!(s.problems & (PROBLEM_IMU_STOPPED | PROBLEM_STAGE_STALE), 0);
@@ -118,49 +150,57 @@ fn reports_a_stale_stage_then_a_stopped_imu_then_ends_with_the_stream() {
     // The rate comes from the sample times, 5 ms apart.
     assert!((s.imu_rate_hz - 200.0).abs() < 1e-6, "{}", s.imu_rate_hz);
 
-    // The calibration stage hangs: its heartbeat thread still beats, but its main thread makes
+    // The alignment stage hangs: its heartbeat thread still beats, but its main thread makes
     // no more progress (nothing calls into it): stale, the IMU still flows.
     let silent_at = Instant::now();
-    let s = run_until(&mut drv, None, true, &health, "a stale stage", |s| {
+    let s = run_until(&mut drv, &cal, None, true, &health, "a stale stage", |s| {
         s.problems & PROBLEM_STAGE_STALE != 0
     });
     assert!(silent_at.elapsed() >= Duration::from_millis(stale_after_ms));
-    assert_eq!(s.stages[StageId::Calibration as usize].stale, 1);
+    assert_eq!(s.stages[StageId::Alignment as usize].stale, 1);
     assert_eq!(s.stages[StageId::Driver as usize].stale, 0);
-    assert!(s.stages[StageId::Calibration as usize].heartbeat_age_ns < stale_after_ms * 1_000_000);
+    assert!(s.stages[StageId::Alignment as usize].heartbeat_age_ns < stale_after_ms * 1_000_000);
     assert_eq!(s.problems & PROBLEM_IMU_STOPPED, 0);
     assert_eq!(s.level, HEALTH_FAULT);
     // Gone altogether: its heartbeats stop, and it stays stale.
-    drop(cal);
+    drop(align);
     let gone_at = Instant::now();
-    let s = run_until(&mut drv, None, true, &health, "a silent stage", |s| {
-        s.stages[StageId::Calibration as usize].heartbeat_age_ns > stale_after_ms * 1_000_000
+    let s = run_until(&mut drv, &cal, None, true, &health, "a silent stage", |s| {
+        s.stages[StageId::Alignment as usize].heartbeat_age_ns > stale_after_ms * 1_000_000
     });
     // (Its last heartbeat went out at most one period before it was dropped.)
     assert!(gone_at.elapsed() + Duration::from_millis(50) >= Duration::from_millis(stale_after_ms));
-    assert_eq!(s.stages[StageId::Calibration as usize].stale, 1);
+    assert_eq!(s.stages[StageId::Alignment as usize].stale, 1);
 
     // The driver keeps beating but stops publishing samples: the IMU has stopped.
     let published = drv.seq;
     let stopped_at = Instant::now();
-    let s = run_until(&mut drv, None, false, &health, "the IMU stopped", |s| {
-        s.problems & PROBLEM_IMU_STOPPED != 0
-    });
+    let s = run_until(
+        &mut drv,
+        &cal,
+        None,
+        false,
+        &health,
+        "the IMU stopped",
+        |s| s.problems & PROBLEM_IMU_STOPPED != 0,
+    );
     assert!(stopped_at.elapsed() >= Duration::from_millis(imu_timeout_ms));
     assert_eq!(s.imu_samples, published);
     assert_eq!(s.header.imu_seq, published - 1);
     assert_eq!(s.stages[StageId::Driver as usize].stale, 0);
     assert_eq!(s.level, HEALTH_FAULT);
 
-    // End of stream: a last status flagged end of stream, and the stage exits 0.
+    // End of stream: the calibration takes it and finishes; a last status flagged end of
+    // stream, and the stage exits 0.
     let mut eos = RawImu::default();
     eos.header.imu_seq = published;
     eos.header.flags = HEADER_END_OF_STREAM;
     drv.output.publish(eos).unwrap();
-    let s = run_until(&mut drv, None, false, &health, "end of stream", |s| {
+    let s = run_until(&mut drv, &cal, None, false, &health, "end of stream", |s| {
         s.header.is_end_of_stream()
     });
     assert_eq!(s.header.imu_seq, published);
+    assert_eq!(s.imu_samples, published);
     assert_eq!(s.problems & PROBLEM_IMU_STOPPED, 0);
     let (status, _) = proc.wait_exit(LONG);
     assert!(status.success(), "{status}");

@@ -40,6 +40,10 @@ pub struct Counts {
     pub undelivered: u64,
     /// Duplicates dropped.
     pub duplicates: u64,
+    /// IMU samples flagged as following a gap.
+    pub imu_gaps: u64,
+    /// IMU samples flagged saturated or invalid.
+    pub imu_bad_status: u64,
 }
 
 impl Counts {
@@ -52,6 +56,8 @@ impl Counts {
             errors: s.errors.load(Relaxed),
             undelivered: s.undelivered.load(Relaxed),
             duplicates: s.duplicates.load(Relaxed),
+            imu_gaps: s.imu_gaps.load(Relaxed),
+            imu_bad_status: s.imu_bad_status.load(Relaxed),
         }
     }
 
@@ -63,6 +69,8 @@ impl Counts {
         s.errors.store(self.errors, Relaxed);
         s.undelivered.store(self.undelivered, Relaxed);
         s.duplicates.store(self.duplicates, Relaxed);
+        s.imu_gaps.store(self.imu_gaps, Relaxed);
+        s.imu_bad_status.store(self.imu_bad_status, Relaxed);
     }
 }
 

@@ -69,6 +69,10 @@ pub(crate) struct Shared {
     pub checkpoint_next: AtomicU64,
     pub restored_next: AtomicU64,
     pub inputs: Mutex<Vec<Weak<InputMark>>>,
+    pub imu_gaps: AtomicU64,
+    pub imu_bad_status: AtomicU64,
+    /// The latest latencies of the samples taken [µs].
+    pub latencies: Mutex<LatencyRing>,
     /// A heartbeat is wanted now (state change).
     pub beat_now: AtomicBool,
     pub stop: AtomicBool,
@@ -132,6 +136,49 @@ impl Shared {
     }
 }
 
+/// The last [`LATENCY_WINDOW`] latencies of the samples a stage took [µs].
+#[derive(Debug)]
+pub(crate) struct LatencyRing {
+    values: Vec<u32>,
+    next: usize,
+}
+
+/// Latencies kept for the heartbeat's percentiles.
+const LATENCY_WINDOW: usize = 1024;
+
+impl Default for LatencyRing {
+    fn default() -> Self {
+        LatencyRing {
+            values: Vec::with_capacity(LATENCY_WINDOW),
+            next: 0,
+        }
+    }
+}
+
+impl LatencyRing {
+    pub fn push(&mut self, us: u32) {
+        if self.values.len() < LATENCY_WINDOW {
+            self.values.push(us);
+        } else {
+            self.values[self.next] = us;
+        }
+        self.next = (self.next + 1) % LATENCY_WINDOW;
+    }
+
+    /// Nearest-rank p50 and p99 [ns]; zeros when empty.
+    fn percentiles(&self) -> (u64, u64) {
+        let n = self.values.len();
+        if n == 0 {
+            return (0, 0);
+        }
+        let mut v = self.values.clone();
+        let rank = |p: f64| ((p * n as f64).ceil() as usize).clamp(1, n) - 1;
+        let p50 = *v.select_nth_unstable(rank(0.50)).1;
+        let p99 = *v.select_nth_unstable(rank(0.99)).1;
+        (u64::from(p50) * 1000, u64::from(p99) * 1000)
+    }
+}
+
 /// What the heartbeat thread tracks between beats.
 struct Watch {
     last_progress: u64,
@@ -153,6 +200,11 @@ fn compose(shared: &Shared, instance: &str, beat: u64, watch: &mut Watch, now: u
     };
     let (ports, topics, polled) = shared.inputs_view();
     let (proc_mean_ns, proc_max_ns) = shared.take_processing();
+    let (latency_p50_ns, latency_p99_ns) = shared
+        .latencies
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .percentiles();
     let mut hb = Heartbeat {
         header: Header {
             imu_seq: shared.last_imu_seq.load(Relaxed),
@@ -188,6 +240,10 @@ fn compose(shared: &Shared, instance: &str, beat: u64, watch: &mut Watch, now: u
         input_polled_ns: polled,
         checkpoint_next: shared.checkpoint_next.load(Relaxed),
         restored_next: shared.restored_next.load(Relaxed),
+        imu_gaps: shared.imu_gaps.load(Relaxed),
+        imu_bad_status: shared.imu_bad_status.load(Relaxed),
+        latency_p50_ns,
+        latency_p99_ns,
         ..Heartbeat::default()
     };
     hb.set_instance(instance);

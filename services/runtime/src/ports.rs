@@ -527,7 +527,7 @@ impl<T: Topic> Input<T> {
                 Ok(Some(sample)) => {
                     let value = *sample.payload();
                     drop(sample);
-                    if self.take(value.header()) {
+                    if self.take(value.header(), before) {
                         return Ok(Some(value));
                     }
                 }
@@ -548,10 +548,13 @@ impl<T: Topic> Input<T> {
     }
 
     /// Whether to hand the sample out; tracks the order and counts.
-    fn take(&self, header: &Header) -> bool {
+    fn take(&self, header: &Header, now_ns: u64) -> bool {
         let key = match self.order {
             Order::None => {
-                self.shared.note_input(header);
+                // Control samples (commands, heartbeats) count, but the heartbeat's header
+                // follows the data.
+                Shared::add(&self.shared.received, 1);
+                self.shared.tick();
                 return true;
             }
             Order::ImuSeq => header.imu_seq,
@@ -584,6 +587,14 @@ impl<T: Topic> Input<T> {
             stream_seq: header.stream_seq,
         }));
         self.shared.note_input(header);
+        if header.origin_mono_ns > 0 && !header.is_end_of_stream() {
+            let us = now_ns.saturating_sub(header.origin_mono_ns) / 1000;
+            self.shared
+                .latencies
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .push(us.min(u64::from(u32::MAX)) as u32);
+        }
         true
     }
 

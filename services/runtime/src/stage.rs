@@ -239,6 +239,17 @@ impl Stage {
         Shared::add(&self.shared.lost_excluded, n);
     }
 
+    /// Counts the status of one raw IMU sample taken (for the stage that takes the raw
+    /// stream): flagged as following a gap, saturated or invalid.
+    pub fn note_imu_status(&self, gap: bool, bad: bool) {
+        if gap {
+            Shared::add(&self.shared.imu_gaps, 1);
+        }
+        if bad {
+            Shared::add(&self.shared.imu_bad_status, 1);
+        }
+    }
+
     /// Header of the last sample received on any input.
     pub fn last_input(&self) -> Header {
         Header {

@@ -35,6 +35,8 @@ const PROGRESS_PERIOD: Duration = Duration::from_millis(500);
 /// With no alignment report for this long after an answer, the answer is published again (a
 /// command dropped at a full queue must not stall the alignment).
 const ANSWER_AGAIN_AFTER: Duration = Duration::from_secs(1);
+/// Period of the supervisor's housekeeping (liveness, exits, restarts, clean-up).
+const HOUSEKEEPING_PERIOD: Duration = Duration::from_millis(10);
 /// A successor that is not ready after this long: its predecessor's node is cleaned anyway.
 const SUCCESSOR_READY_LIMIT: Duration = Duration::from_secs(10);
 
@@ -99,6 +101,8 @@ pub struct Supervisor<'a> {
     last_command: Option<ModeCommand>,
     /// When the last alignment report came.
     last_report_at: Instant,
+    /// When the housekeeping last ran.
+    last_housekeeping: Instant,
     janitor: Option<Janitor>,
     accounting: Accounting,
     /// Successors started, by stage: pid, when; their predecessor's node is cleaned once they
@@ -164,6 +168,7 @@ impl<'a> Supervisor<'a> {
             plan_aligns: aligning,
             last_command,
             last_report_at: now,
+            last_housekeeping: now,
             janitor: Some(Janitor::start(domain)),
             accounting: Accounting::default(),
             successors: BTreeMap::new(),
@@ -214,20 +219,25 @@ impl<'a> Supervisor<'a> {
         while let Some(hb) = ports.heartbeats.receive()? {
             self.on_heartbeat(hb);
         }
-        self.kill_silent_stages();
         while let Some(hs) = ports.health.receive()? {
             self.on_health(hs);
         }
-        self.poll_children();
-        self.restart_due();
-        self.answer_again();
-        if let Some(j) = self.janitor.as_mut() {
-            let removed = j.take_removed();
-            if removed > 0 {
-                tracing::info!("removed {removed} dead node(s)");
+        // The rest is housekeeping: a few times in a heartbeat period is enough, and it costs
+        // system calls a wake-up per sample would pay for nothing.
+        if self.last_housekeeping.elapsed() >= HOUSEKEEPING_PERIOD || self.fault.is_some() {
+            self.last_housekeeping = Instant::now();
+            self.kill_silent_stages();
+            self.poll_children();
+            self.restart_due();
+            self.answer_again();
+            if let Some(j) = self.janitor.as_mut() {
+                let removed = j.take_removed();
+                if removed > 0 {
+                    tracing::info!("removed {removed} dead node(s)");
+                }
             }
+            self.show_progress();
         }
-        self.show_progress();
         self.persist();
         Ok(self.decide_end(got_data))
     }
@@ -260,6 +270,8 @@ impl<'a> Supervisor<'a> {
                 .iter()
                 .filter(|s| match s.as_str() {
                     "alignment" => aligning,
+                    // It keeps no state of its own (its figures come with the heartbeats).
+                    "health" => false,
                     "attitude" | "navigation" => nav_start.is_some_and(|st| next > st),
                     _ => true,
                 })
@@ -843,9 +855,9 @@ pub(super) fn consumers_of(plan: &LaunchPlan, active: &[String]) -> BTreeMap<Str
     m.insert(
         "driver".into(),
         list(if baro {
-            &["calibration", "health", "navigation", "supervisor"]
+            &["calibration", "navigation", "supervisor"]
         } else {
-            &["calibration", "health", "supervisor"]
+            &["calibration", "supervisor"]
         }),
     );
     m.insert(
@@ -854,10 +866,7 @@ pub(super) fn consumers_of(plan: &LaunchPlan, active: &[String]) -> BTreeMap<Str
     );
     m.insert("alignment".into(), list(&["supervisor"]));
     m.insert("attitude".into(), list(&["navigation", "supervisor"]));
-    m.insert(
-        "navigation".into(),
-        list(&["attitude", "health", "supervisor"]),
-    );
+    m.insert("navigation".into(), list(&["attitude", "supervisor"]));
     m.insert("health".into(), list(&["supervisor"]));
     m
 }

@@ -185,9 +185,10 @@ pub fn wait_for_stage(domain: &ins_runtime::Domain, stage: &str, timeout: Durati
     }
 }
 
-/// Waits until the run has reached `t_s` of sample time (as far as the health stage, or for a
-/// fault of the health stage the calibration, has taken the raw samples; both follow the driver
-/// closely), then sends `sig` to the current process of stage `instance`; returns its pid.
+/// Waits until the run has reached `t_s` of sample time (as far as the calibration stage, or
+/// for a fault of the calibration the attitude stage, has taken its IMU samples; both follow
+/// the driver closely), then sends `sig` to the current process of stage `instance`; returns
+/// its pid.
 pub fn signal_at(
     domain: &ins_runtime::Domain,
     instance: &str,
@@ -196,10 +197,10 @@ pub fn signal_at(
     timeout: Duration,
 ) -> u32 {
     use ins_messages::topics::HeartbeatTopic;
-    let clock = if instance == "health" {
-        "calibration"
+    let clock = if instance == "calibration" {
+        "attitude"
     } else {
-        "health"
+        "calibration"
     };
     let opts =
         ins_runtime::StageOptions::new(ins_messages::StageId::Tool, "test-beats", domain.clone());
