@@ -11,6 +11,7 @@ mod launch;
 mod output;
 mod process;
 mod reactions;
+mod recovery_time;
 mod run;
 mod sequencer;
 mod summary;

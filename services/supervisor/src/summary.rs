@@ -27,6 +27,8 @@ pub struct StageRecord {
     pub exit: Option<String>,
     /// Restarts done.
     pub restarts: u32,
+    /// For each of its deaths, the pause of the navigation output [ms] (README "Recovery").
+    pub recovery_ms: Vec<f64>,
     /// Its last heartbeat.
     pub heartbeat: Option<Heartbeat>,
     /// Counts of its incarnations that ended without a checkpoint to hand them on.
@@ -207,6 +209,7 @@ fn stages_json(stages: &[StageRecord]) -> Value {
                 "exe": s.exe,
                 "exit": s.exit,
                 "restarts": s.restarts,
+                "recovery_ms": s.recovery_ms,
                 "lost": {
                     "total": s.lost().0 + s.lost().1,
                     "not_delivered": s.lost().0,

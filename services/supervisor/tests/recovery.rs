@@ -47,6 +47,14 @@ fn assert_identical(domain: &ins_runtime::Domain, out: &Path, mut p: Proc, stage
             restarts >= *kills,
             "{stage}: {restarts} restarts for {kills} kills"
         );
+        // Each death's pause of the output is measured (deaths before the output resumed
+        // count as one).
+        let pauses = summary["stages"][stage]["recovery_ms"].as_array().unwrap();
+        assert!(
+            !pauses.is_empty() && pauses.len() as u64 <= restarts,
+            "{stage}: recovery_ms {pauses:?} for {restarts} restarts"
+        );
+        assert!(pauses.iter().all(|v| v.as_f64().is_some_and(|x| x > 0.0)));
     }
     assert_eq!(summary["samples"]["lost"], 0, "{summary}");
     assert_eq!(summary["samples"]["read"], 22_000);

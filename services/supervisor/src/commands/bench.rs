@@ -34,6 +34,10 @@ pub struct BenchArgs {
     /// Base length of the scaling runs [samples] (then 4× and 16×).
     #[arg(long, default_value_t = 30_000)]
     pub samples: u64,
+    /// Also measure recovery: each stage killed (SIGKILL) once while navigating at 200 Hz real
+    /// time; the pause of the navigation output per stage (`recovery_ms`).
+    #[arg(long)]
+    pub recovery: bool,
 }
 
 /// Hidden: one hop of the bare chain (see [`bare_chain`]).
@@ -96,6 +100,16 @@ struct Cost {
 
 /// Runs `ins run ARGS` in its own domain, sampling the CPU and memory of all its processes.
 fn pipeline(args: &[String], n: u32) -> Result<Cost, String> {
+    pipeline_with_kills(args, n, &[])
+}
+
+/// [`pipeline`], killing (SIGKILL) stage `name` once `at` has passed, for each `(at, name)`.
+fn pipeline_with_kills(
+    args: &[String],
+    n: u32,
+    kills: &[(Duration, &str)],
+) -> Result<Cost, String> {
+    let mut kills: Vec<(Duration, &str)> = kills.to_vec();
     let domain =
         Domain::new(&format!("bn{}_{n}", std::process::id())).map_err(|e| e.to_string())?;
     let out = tempfile::tempdir().map_err(|e| e.to_string())?;
@@ -127,6 +141,18 @@ fn pipeline(args: &[String], n: u32) -> Result<Cost, String> {
             rss += rss_kb(pid).unwrap_or(0);
         }
         peak = peak.max(rss);
+        let elapsed = started.elapsed();
+        kills.retain(|(at, name)| {
+            if elapsed < *at {
+                return true;
+            }
+            let pid = stages_of(&domain).into_iter().find(|(_, i)| i == name);
+            if let Some((pid, _)) = pid {
+                // SAFETY: kill(2) with a pid of a stage this run started.
+                unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+            }
+            false
+        });
         // Sampling period of the measurement.
         std::thread::sleep(Duration::from_millis(20));
     };
@@ -340,8 +366,15 @@ pub fn bench(args: BenchArgs) -> Result<(), crate::Failure> {
         scaling.push(json!({"samples": n, "seconds": c.wall_s, "max_rss_kb": c.peak_rss_kb}));
         let _ = std::fs::remove_file(&file);
     }
+    let recovery = if args.recovery {
+        progress("recovery: each stage killed once while navigating at 200 Hz…");
+        recovery_ms()?
+    } else {
+        serde_json::Value::Null
+    };
     let lat = |c: &Cost, k: &str| c.summary["health"][k].as_f64().unwrap_or(f64::NAN);
     let report = json!({
+        "recovery_ms": recovery,
         "replay_samples_per_s": n_replay as f64 / piped.wall_s,
         "in_process_samples_per_s": n_replay as f64 / inproc.wall_s,
         "replay_wall_s": piped.wall_s,
@@ -395,6 +428,46 @@ pub fn bench(args: BenchArgs) -> Result<(), crate::Failure> {
             r["max_rss_kb"]
         );
     }
+    if let Some(r) = report["recovery_ms"].as_object() {
+        let parts: Vec<String> = r
+            .iter()
+            .map(|(k, v)| {
+                format!(
+                    "{k} {}",
+                    v.as_f64().map_or("-".into(), |x| format!("{x:.0} ms"))
+                )
+            })
+            .collect();
+        println!(
+            "| recovery at 200 Hz (SIGKILL → first new solution) | {} | |",
+            parts.join(", ")
+        );
+    }
     let _: PathBuf = dir.path().to_path_buf();
     Ok(())
+}
+
+/// Each stage killed once, 4 s apart, while navigating at 200 Hz real time: the pause of the
+/// navigation output for each (from the supervisor's `recovery_ms`, measured from the moment
+/// it saw the stage end, plus up to one housekeeping period of 10 ms).
+fn recovery_ms() -> Result<serde_json::Value, String> {
+    let order = ["navigation", "attitude", "calibration", "driver", "health"];
+    let kills: Vec<(Duration, &str)> = order
+        .iter()
+        .enumerate()
+        .map(|(i, n)| (Duration::from_secs(3 + 4 * i as u64), *n))
+        .collect();
+    let secs = 3.0 + 4.0 * order.len() as f64 + 2.0;
+    let mut a = s(&["--initial-attitude", "1.5,-2,37", "--realtime", "--set"]);
+    a.push(format!("source.duration_s={secs}"));
+    let c = pipeline_with_kills(&a, 20, &kills)?;
+    let mut out = serde_json::Map::new();
+    for n in order {
+        let v = &c.summary["stages"][n]["recovery_ms"];
+        out.insert(
+            n.into(),
+            v.get(0).cloned().unwrap_or(serde_json::Value::Null),
+        );
+    }
+    Ok(serde_json::Value::Object(out))
 }

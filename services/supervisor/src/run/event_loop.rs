@@ -21,6 +21,7 @@ use crate::launch::LaunchPlan;
 use crate::output::{SolutionWriter, alignment_row, nav_row};
 use crate::process::{ChildEvent, Children};
 use crate::reactions::{HealthReactions, Reaction};
+use crate::recovery_time::RecoveryTimer;
 use crate::sequencer::Sequencer;
 use crate::summary::{RunRecord, StageRecord};
 use crate::truth::TruthKeeper;
@@ -105,6 +106,8 @@ pub struct Supervisor<'a> {
     last_housekeeping: Instant,
     janitor: Option<Janitor>,
     accounting: Accounting,
+    /// How long the output paused for each death of a stage.
+    recovery: RecoveryTimer,
     /// Successors started, by stage: pid, when; their predecessor's node is cleaned once they
     /// are ready.
     successors: BTreeMap<String, (u32, Instant)>,
@@ -171,6 +174,7 @@ impl<'a> Supervisor<'a> {
             last_housekeeping: now,
             janitor: Some(Janitor::start(domain)),
             accounting: Accounting::default(),
+            recovery: RecoveryTimer::default(),
             successors: BTreeMap::new(),
             carried: BTreeMap::new(),
             blocked_reported: BTreeMap::new(),
@@ -476,6 +480,11 @@ impl<'a> Supervisor<'a> {
             return false;
         }
         self.accounting.reflect(n.header.imu_seq);
+        for (stage, ms) in self.recovery.solution(n.header.imu_seq, Instant::now()) {
+            eprintln!(
+                "ins: stage {stage} recovered: the first new solution came {ms:.1} ms after its end was seen"
+            );
+        }
         self.navigation.first.get_or_insert(n);
         if let Err(e) = self.writer.push(nav_row(&n)) {
             self.write_error = Some(e.to_string());
@@ -590,6 +599,10 @@ impl<'a> Supervisor<'a> {
                     restart_in,
                 } => {
                     self.carry(&name);
+                    if restart_in.is_some() {
+                        let last = self.navigation.last.map(|n| n.header.imu_seq);
+                        self.recovery.died(&name, Instant::now(), last);
+                    }
                     if !success && restart_in.is_none() {
                         // Its node is dead and nothing will take its place: remove it now.
                         // A restarted stage's predecessor stays until the successor is ready,
@@ -747,6 +760,7 @@ impl<'a> Supervisor<'a> {
                     exe: c.plan.exe.display().to_string(),
                     exit: c.last_exit.clone(),
                     restarts: c.restart_count,
+                    recovery_ms: self.recovery.of(&c.plan.name).to_vec(),
                     heartbeat: self.watch.last(&c.plan.name).copied(),
                     carried: self.carried.get(&c.plan.name).copied().unwrap_or_default(),
                 })
