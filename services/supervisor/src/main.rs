@@ -8,6 +8,7 @@ mod commands;
 mod inprocess;
 mod janitor;
 mod launch;
+mod notify;
 mod output;
 mod process;
 mod reactions;

@@ -106,6 +106,10 @@ impl Supervised {
             .stdin(Stdio::null())
             .stdout(Stdio::inherit())
             .stderr(Stdio::inherit());
+        for var in crate::notify::NOTIFY_ENV {
+            // Only the supervisor speaks to the service manager.
+            cmd.env_remove(var);
+        }
         if std::env::var_os("RUST_LOG").is_none() {
             // The stages log warnings and errors unless the user asks for more.
             cmd.env("RUST_LOG", "warn");

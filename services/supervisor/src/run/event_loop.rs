@@ -18,6 +18,7 @@ use crate::checkpoints::CheckpointKeeper;
 use crate::commander::Commander;
 use crate::janitor::Janitor;
 use crate::launch::LaunchPlan;
+use crate::notify::{Notifier, Observed};
 use crate::output::{SolutionWriter, alignment_row, nav_row};
 use crate::process::{ChildEvent, Children};
 use crate::reactions::{HealthReactions, Reaction};
@@ -123,6 +124,8 @@ pub struct Supervisor<'a> {
     last_data_at: Instant,
     done_at: Option<Instant>,
     progress: Option<Instant>,
+    /// systemd notifications (with `NOTIFY_SOCKET`).
+    notifier: Notifier,
 }
 
 impl<'a> Supervisor<'a> {
@@ -182,6 +185,7 @@ impl<'a> Supervisor<'a> {
             last_data_at: now,
             done_at: None,
             progress: std::io::stderr().is_terminal().then_some(now),
+            notifier: Notifier::from_env(Duration::from_millis(plan.runtime.stale_after_ms)),
         }
     }
 
@@ -237,6 +241,7 @@ impl<'a> Supervisor<'a> {
                 }
             }
             self.show_progress();
+            self.notify();
         }
         self.persist();
         Ok(self.decide_end(got_data))
@@ -453,6 +458,7 @@ impl<'a> Supervisor<'a> {
         self.alignment.answers.insert(r.header.imu_seq, answer);
         self.last_command = Some(answer);
         if let Some(t) = d.transition {
+            self.notifier.on_mode(t.to.name());
             eprintln!(
                 "ins: t={:.1} s  {} -> {}: {}",
                 t.t_s,
@@ -551,6 +557,7 @@ impl<'a> Supervisor<'a> {
     }
 
     fn on_health(&mut self, hs: HealthStatus) {
+        self.notifier.on_health(hs.level);
         let reactions = self
             .health
             .on_status(&hs, self.navigation.done, self.fault.is_some());
@@ -618,6 +625,39 @@ impl<'a> Supervisor<'a> {
         }
     }
 
+    /// The systemd notifications due now (see [`crate::notify`]).
+    fn notify(&mut self) {
+        let all_ready = self.children.iter().all(|c| {
+            c.pid().is_none_or(|pid| {
+                self.watch.last(&c.plan.name).is_some_and(|hb| {
+                    hb.pid == pid
+                        && matches!(
+                            StageState::from_wire(hb.state),
+                            Some(StageState::Ready | StageState::Running | StageState::Finished)
+                        )
+                })
+            })
+        });
+        let mode = self.mode_name();
+        let faulted = self.fault.is_some();
+        self.notifier.tick(Observed {
+            all_ready,
+            mode,
+            faulted,
+        });
+    }
+
+    /// The name of the mode in force, as in `solution.csv` (`fault` after a fault).
+    fn mode_name(&self) -> &'static str {
+        if self.fault.is_some() {
+            Mode::Fault.name()
+        } else if self.navigation.start.is_some() {
+            Mode::Navigate.name()
+        } else {
+            self.sequencer.mode().name()
+        }
+    }
+
     fn show_progress(&mut self) {
         let Some(last) = self.progress else {
             return;
@@ -639,11 +679,7 @@ impl<'a> Supervisor<'a> {
         eprint!(
             "\rins: sample time {:8.1} s  mode {:<16} wall {:6.1} s ",
             t,
-            if self.navigation.start.is_some() {
-                "navigate"
-            } else {
-                self.sequencer.mode().name()
-            },
+            self.mode_name(),
             self.started.elapsed().as_secs_f64()
         );
     }
@@ -701,6 +737,9 @@ impl<'a> Supervisor<'a> {
     /// After the loop: ends the progress line, stops and reaps the stages, takes their last
     /// heartbeats (final counters), cleans up and flushes the solution.
     pub fn stop(&mut self, ports: &Ports) {
+        // The last mode (a fault found at the end) before STOPPING=1.
+        self.notify();
+        self.notifier.stopping();
         if self.progress.is_some() {
             eprintln!();
         }
