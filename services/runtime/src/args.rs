@@ -42,12 +42,19 @@ pub struct StageArgs {
     /// once each of them is connected to it (comma-separated).
     #[arg(long, value_name = "A,B,...", value_delimiter = ',')]
     pub consumers: Vec<String>,
+    /// Lock all present and future memory (mlockall) before anything else (launch file
+    /// `runtime.mlock`); where the system refuses, a warning says which limit to raise.
+    #[arg(long)]
+    pub mlock: bool,
 }
 
 impl StageArgs {
     /// Sets up logging and returns the stage options.
     pub fn init(&self, stage: StageId) -> StageOptions {
         init_logging(self.log_format, "info");
+        if self.mlock {
+            crate::memlock::lock_all_memory_or_warn();
+        }
         let instance = self
             .instance
             .clone()

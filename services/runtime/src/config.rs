@@ -105,6 +105,8 @@ pub struct RuntimeConfig {
     pub stale_after_ms: u64,
     /// Log format of the stages.
     pub log_format: LogFormat,
+    /// Lock each stage's memory (and the supervisor's) with mlockall: `mlock = true`.
+    pub mlock: bool,
 }
 
 impl Default for RuntimeConfig {
@@ -115,6 +117,7 @@ impl Default for RuntimeConfig {
             lossless_give_up_ms: crate::stage::DEFAULT_GIVE_UP_MS,
             stale_after_ms: 1500,
             log_format: LogFormat::Human,
+            mlock: false,
         }
     }
 }

@@ -55,6 +55,7 @@ pub mod domain;
 pub mod error;
 mod liveness;
 pub mod logging;
+pub mod memlock;
 pub mod ports;
 pub mod stage;
 pub mod state_file;

@@ -184,6 +184,11 @@ pub struct RawStage {
     /// Restart policy.
     #[serde(default)]
     pub restart: RawRestart,
+    /// CPU affinity: the CPUs the stage may run on, e.g. `cpus = [1]` (default: any).
+    pub cpus: Option<Vec<i64>>,
+    /// Real-time priority: SCHED_FIFO at this priority, 1..=99, e.g. `rt_priority = 80`
+    /// (default: the normal scheduler).
+    pub rt_priority: Option<i64>,
 }
 
 /// `restart = { policy = "on-failure", max = 5, window_s = 60, backoff_ms = 10 }` (the
@@ -248,6 +253,8 @@ pub struct StagePlan {
     pub window_s: f64,
     /// First backoff [ms].
     pub backoff_ms: u64,
+    /// CPU affinity and SCHED_FIFO priority, applied before the stage starts.
+    pub realtime: crate::realtime::StageRealtime,
 }
 
 /// The IMU source.
@@ -733,11 +740,61 @@ fn validate_stages(
                 max_restarts: st.restart.max,
                 window_s: st.restart.window_s,
                 backoff_ms: st.restart.backoff_ms,
+                realtime: validate_realtime(st, origin, name)?,
             },
         );
     }
 
     Ok(stages)
+}
+
+/// `stages.NAME.cpus` and `stages.NAME.rt_priority`. Whether this machine has those CPUs or
+/// allows the priority is the run's matter (a warning): the file may be for another machine.
+fn validate_realtime(
+    st: &RawStage,
+    origin: &str,
+    name: &str,
+) -> Result<crate::realtime::StageRealtime, ConfigError> {
+    use crate::realtime::{MAX_CPUS, RT_PRIORITY_MAX, StageRealtime};
+    let mut cpus = Vec::new();
+    if let Some(list) = &st.cpus {
+        let key = format!("stages.{name}.cpus");
+        if list.is_empty() {
+            return Err(ConfigError::invalid(
+                origin,
+                &key,
+                "empty: name at least one CPU, or leave the key out for any CPU",
+            ));
+        }
+        for (i, &c) in list.iter().enumerate() {
+            if !(0..MAX_CPUS as i64).contains(&c) {
+                return Err(ConfigError::invalid(
+                    origin,
+                    &format!("{key}[{i}]"),
+                    format!("CPU {c} is outside 0..={}", MAX_CPUS - 1),
+                ));
+            }
+            if cpus.contains(&(c as usize)) {
+                return Err(ConfigError::invalid(
+                    origin,
+                    &format!("{key}[{i}]"),
+                    format!("CPU {c} is named twice"),
+                ));
+            }
+            cpus.push(c as usize);
+        }
+    }
+    let rt_priority = match st.rt_priority {
+        Some(p) if !(1..=RT_PRIORITY_MAX).contains(&p) => {
+            return Err(ConfigError::invalid(
+                origin,
+                &format!("stages.{name}.rt_priority"),
+                format!("{p} is outside 1..={RT_PRIORITY_MAX} (SCHED_FIFO priorities)"),
+            ));
+        }
+        p => p.map(|p| p as i32),
+    };
+    Ok(StageRealtime { cpus, rt_priority })
 }
 
 /// Finds an executable: a path (absolute or relative to the launch file), else a name next to

@@ -12,6 +12,7 @@ mod notify;
 mod output;
 mod process;
 mod reactions;
+mod realtime;
 mod run;
 mod sequencer;
 mod summary;

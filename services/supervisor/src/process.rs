@@ -5,6 +5,7 @@ use std::collections::VecDeque;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::launch::{RestartPolicy, StagePlan};
@@ -63,6 +64,8 @@ pub struct Supervised {
     pub last_success: Option<bool>,
     /// Whether it is given up (exited and not restarted).
     pub gave_up: bool,
+    /// Whether the refusal of its real-time settings was reported (once, not at each restart).
+    realtime_reported: bool,
 }
 
 fn describe(status: ExitStatus) -> String {
@@ -87,6 +90,7 @@ impl Supervised {
             last_exit: None,
             last_success: None,
             gave_up: false,
+            realtime_reported: false,
         }
     }
 
@@ -114,17 +118,36 @@ impl Supervised {
             // The stages log warnings and errors unless the user asks for more.
             cmd.env("RUST_LOG", "warn");
         }
+        let realtime = &self.plan.realtime;
+        let prepared = match realtime.is_empty() {
+            true => None,
+            false => Some(Arc::new(realtime.prepare()?)),
+        };
+        let in_child = prepared.clone();
         // SAFETY: only async-signal-safe calls between fork and exec: the child gets SIGTERM
         // when the supervisor dies (no orphans), and its own process group, so a terminal's
-        // Ctrl-C reaches the supervisor, which shuts the stages down in order.
+        // Ctrl-C reaches the supervisor, which shuts the stages down in order; then its CPU
+        // affinity and SCHED_FIFO priority (system calls only, see `realtime`).
         unsafe {
-            cmd.pre_exec(|| {
+            cmd.pre_exec(move || {
                 libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
                 libc::setpgid(0, 0);
+                if let Some(p) = &in_child {
+                    p.apply_in_child();
+                }
                 Ok(())
             });
         }
         let child = cmd.spawn()?;
+        drop(cmd);
+        if let Some(p) = prepared.and_then(Arc::into_inner) {
+            for warning in p.refusals(&self.plan.name, realtime) {
+                if !self.realtime_reported {
+                    eprintln!("ins: warning: {warning}");
+                }
+            }
+            self.realtime_reported = true;
+        }
         let pid = child.id();
         self.child = Some(child);
         self.restart_at = None;
@@ -360,6 +383,7 @@ mod tests {
             max_restarts,
             window_s: 10.0,
             backoff_ms,
+            realtime: Default::default(),
         }
     }
 

@@ -90,7 +90,10 @@ fn systemd_gets_ready_status_watchdog_and_stopping_in_order() {
     let pets = got.iter().filter(|g| *g == "WATCHDOG=1").count() as f64;
     let most = wall.as_secs_f64() / 0.2 + 1.0;
     assert!(pets <= most, "{pets} pets in {wall:?}");
-    assert!(pets >= 0.5 * (3.0 / 0.2), "{pets} pets in {wall:?}: {got:?}");
+    assert!(
+        pets >= 0.5 * (3.0 / 0.2),
+        "{pets} pets in {wall:?}: {got:?}"
+    );
     assert_clean(&domain);
 }
 
@@ -131,4 +134,240 @@ fn the_unit_file_passes_systemd_analyze_verify() {
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success() && err.trim().is_empty(), "{err}");
+}
+
+/// Runs `cmd` with its stderr captured in `dir` (bounded by [`LONG`]; killed on timeout);
+/// returns the status and the stderr text.
+fn run_capturing_stderr(
+    mut cmd: std::process::Command,
+    dir: &std::path::Path,
+) -> (std::process::ExitStatus, String) {
+    let path = dir.join("stderr.txt");
+    let file = std::fs::File::create(&path).unwrap();
+    cmd.stdout(std::process::Stdio::null()).stderr(file);
+    let mut child = cmd.spawn().unwrap();
+    let deadline = Instant::now() + LONG;
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if Instant::now() >= deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("the run did not end within {LONG:?}");
+        }
+        // Bounded poll of the exit status.
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    (status, std::fs::read_to_string(&path).unwrap())
+}
+
+/// The CPUs this process may run on (`Cpus_allowed_list`, e.g. `0-1` or `0,2`).
+fn allowed_cpus_of(pid: u32) -> Vec<usize> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let list = status
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .unwrap()
+        .trim()
+        .to_string();
+    let mut cpus = Vec::new();
+    for part in list.split(',') {
+        match part.split_once('-') {
+            Some((a, b)) => cpus.extend(a.parse::<usize>().unwrap()..=b.parse().unwrap()),
+            None => cpus.push(part.parse().unwrap()),
+        }
+    }
+    cpus
+}
+
+fn status_field(pid: u32, field: &str) -> Option<String> {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()?
+        .lines()
+        .find_map(|l| l.strip_prefix(field))
+        .map(|v| v.trim().to_string())
+}
+
+#[test]
+fn cpu_affinity_and_memory_locking_are_applied_to_the_running_stage() {
+    let domain = unique_domain("affinity");
+    let _g = DomainGuard(domain.clone());
+    let out = tempfile::tempdir().unwrap();
+    // The last CPU this test may use: a real restriction whenever there are two or more.
+    let cpu = *allowed_cpus_of(std::process::id()).last().unwrap();
+    let cpus = format!("stages.navigation.cpus=[{cpu}]");
+    let mut p = paced_run(
+        &domain,
+        out.path(),
+        4,
+        &["--set", &cpus, "--set", "runtime.mlock=true"],
+    );
+    let pid = wait_for_stage(&domain, "navigation", Duration::from_secs(30));
+    wait_for_navigation(&domain, 1.0, Duration::from_secs(30));
+    assert_eq!(
+        allowed_cpus_of(pid),
+        vec![cpu],
+        "affinity of ins-navigation"
+    );
+    // Locked where the system allows all memory to be locked (unlimited RLIMIT_MEMLOCK or
+    // CAP_IPC_LOCK); else the stage runs unlocked after a warning.
+    let limit = ins_runtime::memlock::soft_limit(libc::RLIMIT_MEMLOCK);
+    let may = ins_runtime::memlock::may_lock_all(
+        limit,
+        ins_runtime::memlock::has_capability(ins_runtime::memlock::CAP_IPC_LOCK),
+    );
+    let locked_kb: u64 = status_field(pid, "VmLck:")
+        .unwrap()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .unwrap();
+    if may.is_ok() {
+        assert!(locked_kb > 1000, "VmLck {locked_kb} kB");
+    } else {
+        assert_eq!(locked_kb, 0);
+    }
+    // Another stage is not restricted.
+    let driver = stage_pid(&domain, "driver").unwrap();
+    assert_eq!(allowed_cpus_of(driver), allowed_cpus_of(std::process::id()));
+    let (status, _) = p.wait_exit(LONG);
+    assert!(status.success(), "{status}");
+    assert_clean(&domain);
+}
+
+#[test]
+fn a_refused_rt_priority_warns_with_the_limit_and_the_solution_is_identical() {
+    let privileged = ins_runtime::memlock::has_capability(ins_runtime::memlock::CAP_SYS_NICE);
+    let have_setpriv = std::process::Command::new("setpriv")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if privileged && !have_setpriv {
+        eprintln!("skipped: this process may use SCHED_FIFO and setpriv is missing to drop that");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, extra: &[&str], refuse: bool| {
+        let domain = unique_domain(name);
+        let _g = DomainGuard(domain.clone());
+        let out = dir.path().join(name);
+        let out_s = out.display().to_string();
+        let mut args = vec![
+            "run",
+            "--out",
+            &out_s,
+            "--initial-attitude",
+            "1.5,-2,37",
+            "--set",
+            "source.duration_s=30",
+            "--set",
+            "source.rate_hz=100",
+        ];
+        args.extend_from_slice(extra);
+        let plain = ins(&domain, &args);
+        let cmd = if refuse {
+            // No CAP_SYS_NICE and RLIMIT_RTPRIO 0: SCHED_FIFO is refused, as for a user
+            // without a LimitRTPRIO.
+            let mut c = std::process::Command::new("prlimit");
+            c.arg("--rtprio=0:0").arg("--");
+            if privileged {
+                c.args([
+                    "setpriv",
+                    "--inh-caps",
+                    "-sys_nice",
+                    "--bounding-set",
+                    "-sys_nice",
+                    "--",
+                ]);
+            }
+            c.arg(plain.get_program()).args(plain.get_args());
+            c
+        } else {
+            plain
+        };
+        let (status, stderr) = run_capturing_stderr(cmd, dir.path());
+        assert!(status.success(), "{name}: {status}: {stderr}");
+        assert_clean(&domain);
+        (std::fs::read(out.join("solution.csv")).unwrap(), stderr)
+    };
+    let (plain, _) = run("rt-plain", &[], false);
+    let (refused, stderr) = run(
+        "rt-refused",
+        &["--set", "stages.navigation.rt_priority=80"],
+        true,
+    );
+    let warning = stderr
+        .lines()
+        .find(|l| l.contains("stages.navigation.rt_priority = 80"))
+        .unwrap_or_else(|| panic!("no warning: {stderr}"));
+    assert!(warning.starts_with("ins: warning:"), "{warning}");
+    assert!(warning.contains("RLIMIT_RTPRIO is 0"), "{warning}");
+    assert!(warning.contains("LimitRTPRIO=80"), "{warning}");
+    assert_eq!(plain.len(), refused.len());
+    assert!(plain == refused, "the solution differs");
+    assert_eq!(plain.iter().filter(|b| **b == b'\n').count(), 302);
+}
+
+#[test]
+fn bad_real_time_values_are_errors_naming_the_key() {
+    let launch = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch/default.toml");
+    for (set, key, says) in [
+        (
+            "stages.navigation.rt_priority=0",
+            "stages.navigation.rt_priority",
+            "outside 1..=99",
+        ),
+        (
+            "stages.driver.rt_priority=100",
+            "stages.driver.rt_priority",
+            "outside 1..=99",
+        ),
+        ("stages.driver.cpus=[]", "stages.driver.cpus", "empty"),
+        (
+            "stages.health.cpus=[0,0]",
+            "stages.health.cpus[1]",
+            "named twice",
+        ),
+        (
+            "stages.health.cpus=[4096]",
+            "stages.health.cpus[0]",
+            "outside 0..=1023",
+        ),
+        (
+            "runtime.mlock=\"yes\"",
+            "runtime.mlock",
+            "expected a boolean",
+        ),
+    ] {
+        let out = std::process::Command::new(INS)
+            .arg("check")
+            .arg(&launch)
+            .args(["--set", set])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{set}: {err}");
+        assert!(
+            err.contains(&format!("key `{key}`")) && err.contains(says),
+            "{set}: {err}"
+        );
+    }
+    let ok = std::process::Command::new(INS)
+        .arg("check")
+        .arg(&launch)
+        .args([
+            "--set",
+            "stages.driver.cpus=[0]",
+            "--set",
+            "stages.driver.rt_priority=99",
+        ])
+        .args(["--set", "runtime.mlock=true"])
+        .output()
+        .unwrap();
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
 }

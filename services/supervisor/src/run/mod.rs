@@ -75,6 +75,26 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     let t0 = std::time::Instant::now();
     let mark =
         |what: &str| tracing::debug!(elapsed_ms = t0.elapsed().as_secs_f64() * 1e3, "{what}");
+    let unlocked;
+    let plan = match plan.runtime.mlock {
+        // The supervisor's own memory first; the stages lock theirs (`--mlock`) unless the
+        // system refused it here already (the same limits: one warning, not seven).
+        true => match ins_runtime::memlock::lock_all_memory() {
+            Ok(()) => plan,
+            Err(e) => {
+                eprintln!("ins: warning: {e}");
+                unlocked = LaunchPlan {
+                    runtime: ins_runtime::config::RuntimeConfig {
+                        mlock: false,
+                        ..plan.runtime.clone()
+                    },
+                    ..plan.clone()
+                };
+                &unlocked
+            }
+        },
+        false => plan,
+    };
     let domain = open_domain(plan)?;
     mark("domain");
     let ports = Ports::open(plan, &domain)?;

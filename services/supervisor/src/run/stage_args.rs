@@ -21,6 +21,9 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
             ins_runtime::logging::LogFormat::Json => "json".into(),
         },
     ];
+    if rt.mlock {
+        a.push("--mlock".into());
+    }
     let (lat, lon, h) = plan.site;
     let site = |a: &mut Vec<String>| {
         a.extend([
