@@ -66,6 +66,10 @@ enum Command {
         #[arg(long)]
         dry_run: bool,
     },
+    /// Check this machine for a run on the vehicle: /dev/shm space, shared memory left by dead
+    /// runs, the RTPRIO and MEMLOCK limits the launch file needs, the iceoryx2 root folder and
+    /// the serial device; each finding with what to do. Exit status 0 when all is well.
+    Doctor(commands::doctor::DoctorArgs),
     /// Multi-position calibration (lecture 22): estimate accelerometer bias, scale factor and
     /// misalignment and the gyro biases from static recordings, and write the calibration file.
     #[command(after_help = commands::calibrate::EXAMPLE)]
@@ -98,7 +102,11 @@ pub const EXIT_LOST: u8 = 3;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if !matches!(cli.command, Command::Clean { .. } | Command::BenchHop(_)) {
+    // `ins doctor` reports what dead runs left instead of removing it.
+    if !matches!(
+        cli.command,
+        Command::Clean { .. } | Command::BenchHop(_) | Command::Doctor(_)
+    ) {
         // What killed runs left behind goes with the next command (a domain idle for 2 s
         // without a live process: one just being created is left alone).
         for (domain, files) in
@@ -116,6 +124,7 @@ fn main() -> ExitCode {
             Ok(())
         }
         Command::Run(args) => commands::run::run(args),
+        Command::Doctor(args) => commands::doctor::doctor(args),
         Command::Check { launch, set } => {
             commands::run::check(&launch, &set).map_err(Failure::from)
         }

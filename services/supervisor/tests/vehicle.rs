@@ -370,4 +370,184 @@ fn bad_real_time_values_are_errors_naming_the_key() {
         "{}",
         String::from_utf8_lossy(&ok.stderr)
     );
+    // The vehicle's example launch file, with its real-time settings, is valid.
+    let vehicle =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch/systemd/vehicle.toml");
+    let out = std::process::Command::new(INS)
+        .arg("check")
+        .arg(&vehicle)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// `ins doctor --json` with `args` (through `wrap`, a command line run before `ins`, if any):
+/// the exit status and the checks by name.
+fn doctor(
+    wrap: &[&str],
+    args: &[&str],
+) -> (
+    Option<i32>,
+    std::collections::BTreeMap<String, serde_json::Value>,
+) {
+    let mut cmd = match wrap.split_first() {
+        Some((first, rest)) => {
+            let mut c = std::process::Command::new(first);
+            c.args(rest).arg(INS);
+            c
+        }
+        None => std::process::Command::new(INS),
+    };
+    let out = cmd.arg("doctor").arg("--json").args(args).output().unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "{e}: {}; stderr: {}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    });
+    let checks = v["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| (c["name"].as_str().unwrap().to_string(), c.clone()))
+        .collect::<std::collections::BTreeMap<_, _>>();
+    // Exit status 0 exactly when every check is ok.
+    let all_ok = checks.values().all(|c| c["level"] == "ok");
+    assert_eq!(v["ok"], all_ok);
+    assert_eq!(out.status.code() == Some(0), all_ok, "{v}");
+    (out.status.code(), checks)
+}
+
+/// A pseudo-terminal: the master (kept open) and the slave's path, a real character device.
+fn pty() -> (std::fs::File, std::path::PathBuf) {
+    use std::os::fd::FromRawFd;
+    // SAFETY: posix_openpt/grantpt/unlockpt/ptsname_r on the descriptor opened here.
+    unsafe {
+        let fd = libc::posix_openpt(libc::O_RDWR | libc::O_NOCTTY);
+        assert!(fd >= 0);
+        assert_eq!(libc::grantpt(fd), 0);
+        assert_eq!(libc::unlockpt(fd), 0);
+        let mut buf = [0 as libc::c_char; 128];
+        assert_eq!(libc::ptsname_r(fd, buf.as_mut_ptr(), buf.len()), 0);
+        let name = std::ffi::CStr::from_ptr(buf.as_ptr())
+            .to_string_lossy()
+            .into_owned();
+        (std::fs::File::from_raw_fd(fd), name.into())
+    }
+}
+
+#[test]
+fn doctor_checks_shm_stale_memory_limits_and_the_serial_device() {
+    // /dev/shm: the figures statvfs gives (an independent reading of the same file system).
+    let (code, checks) = doctor(&[], &[]);
+    assert!(code.is_some());
+    let shm = checks["shm_space"]["detail"].as_str().unwrap();
+    let c = std::ffi::CString::new("/dev/shm").unwrap();
+    // SAFETY: statvfs(3) into a zeroed struct we own.
+    let mut s: libc::statvfs = unsafe { std::mem::zeroed() };
+    assert_eq!(unsafe { libc::statvfs(c.as_ptr(), &mut s) }, 0);
+    let total_mib = (s.f_blocks as u64 * s.f_frsize as u64) >> 20;
+    assert!(shm.contains(&format!("/dev/shm: {total_mib} MiB")), "{shm}");
+    assert_eq!(checks["serial"]["level"], "ok");
+
+    // The serial device: a pty's slave is a character device this user may use; a missing
+    // path and a regular file are failures, with what to do.
+    let (_master, slave) = pty();
+    let slave_s = slave.display().to_string();
+    let (_, checks) = doctor(&[], &["--serial", &slave_s]);
+    assert_eq!(checks["serial"]["level"], "ok", "{}", checks["serial"]);
+    let (code, checks) = doctor(&[], &["--serial", "/dev/no-such-tty"]);
+    assert_eq!(code, Some(1));
+    assert_eq!(checks["serial"]["level"], "fail");
+    assert!(
+        checks["serial"]["fix"]
+            .as_str()
+            .unwrap()
+            .contains("/dev/serial/by-id")
+    );
+    let file = tempfile::NamedTempFile::new().unwrap();
+    let file_s = file.path().display().to_string();
+    let (code, checks) = doctor(&[], &["--serial", &file_s]);
+    assert_eq!(code, Some(1));
+    assert!(
+        checks["serial"]["detail"]
+            .as_str()
+            .unwrap()
+            .contains("not a character device")
+    );
+
+    // Shared memory of a dead run: a file of the project's naming, unchanged for an hour.
+    let name = format!(
+        "ins_doctorstale{}_{}_node.x",
+        std::process::id(),
+        "ab".repeat(20)
+    );
+    let stale = std::path::Path::new("/dev/shm").join(&name);
+    let f = std::fs::File::create(&stale).unwrap();
+    f.set_modified(std::time::SystemTime::now() - Duration::from_secs(3600))
+        .unwrap();
+    let (code, checks) = doctor(&[], &[]);
+    let _ = std::fs::remove_file(&stale);
+    assert_eq!(code, Some(1));
+    let c = &checks["stale_shm"];
+    assert_eq!(c["level"], "warn");
+    let domain = format!("doctorstale{} (1 files)", std::process::id());
+    assert!(c["detail"].as_str().unwrap().contains(&domain), "{c}");
+    assert!(c["fix"].as_str().unwrap().contains("ins clean"));
+}
+
+#[test]
+fn doctor_compares_the_limits_with_what_the_launch_file_needs() {
+    let needs = [
+        "--set",
+        "stages.navigation.rt_priority=80",
+        "--set",
+        "runtime.mlock=true",
+    ];
+    let privileged = ins_runtime::memlock::has_capability(ins_runtime::memlock::CAP_SYS_NICE)
+        || ins_runtime::memlock::has_capability(ins_runtime::memlock::CAP_IPC_LOCK);
+    // Without the capabilities and with low limits, as for an ordinary user.
+    let mut wrap = vec!["prlimit", "--rtprio=0:0", "--memlock=65536:65536", "--"];
+    if privileged {
+        wrap.extend([
+            "setpriv",
+            "--inh-caps",
+            "-sys_nice,-ipc_lock",
+            "--bounding-set",
+            "-sys_nice,-ipc_lock",
+            "--",
+        ]);
+    }
+    let (code, checks) = doctor(&wrap, &needs);
+    assert_eq!(code, Some(1));
+    let rt = &checks["rtprio"];
+    assert_eq!(rt["level"], "warn", "{rt}");
+    assert!(
+        rt["detail"].as_str().unwrap().contains("RLIMIT_RTPRIO 0"),
+        "{rt}"
+    );
+    assert!(
+        rt["fix"].as_str().unwrap().contains("LimitRTPRIO=80"),
+        "{rt}"
+    );
+    let ml = &checks["memlock"];
+    assert_eq!(ml["level"], "warn", "{ml}");
+    assert!(
+        ml["detail"]
+            .as_str()
+            .unwrap()
+            .contains("RLIMIT_MEMLOCK 64 KiB"),
+        "{ml}"
+    );
+    // With the capabilities (where this test has them): ok whatever the limits.
+    if privileged {
+        let (_, checks) = doctor(&[], &needs);
+        assert_eq!(checks["rtprio"]["level"], "ok", "{}", checks["rtprio"]);
+        assert_eq!(checks["memlock"]["level"], "ok", "{}", checks["memlock"]);
+    }
 }

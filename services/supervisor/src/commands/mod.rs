@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod calibrate;
+pub mod doctor;
 pub mod procs;
 pub mod run;
 pub mod soak;
