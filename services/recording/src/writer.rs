@@ -1,0 +1,406 @@
+//! Writing a recording: [`Recorder`] (the MCAP file: zstd chunks, a chunk finished and the file
+//! flushed about every second, so a killed run leaves a file readable up to then), and
+//! [`RecordingSink`], a thread that owns a `Recorder` and takes [`Entry`]s from any number of
+//! senders without ever blocking them.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use ins_messages::{AlignmentState, HealthStatus, NavSolution};
+use serde_json::Value;
+
+use crate::channels::{self as ch, RawChannel};
+use crate::derived;
+
+/// How often the file is made readable up to the newest message.
+pub const FLUSH_EVERY: Duration = Duration::from_secs(1);
+
+/// Why a recording cannot be written.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// Creating or writing the file failed.
+    #[error("recording {file}: {what}: {source}")]
+    Mcap {
+        /// The file.
+        file: String,
+        /// What was being done.
+        what: &'static str,
+        /// The MCAP library's error.
+        #[source]
+        source: mcap::McapError,
+    },
+    /// A message for a channel the recording does not have.
+    #[error("recording {file}: no channel {topic}")]
+    UnknownChannel {
+        /// The file.
+        file: String,
+        /// The topic asked for.
+        topic: String,
+    },
+    /// The writing thread could not start, or panicked.
+    #[error("recording {file}: the writing thread failed")]
+    Thread {
+        /// The file.
+        file: String,
+    },
+}
+
+/// What a recording holds once finished.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct RecordingStats {
+    /// The file.
+    pub file: PathBuf,
+    /// Messages per topic.
+    pub messages: BTreeMap<String, u64>,
+    /// Inputs that never reached the recorder, per topic (a recording with any cannot replay
+    /// the run exactly).
+    pub missed: BTreeMap<String, u64>,
+    /// Size of the file [bytes].
+    pub bytes: u64,
+    /// Times the file was flushed (chunk finished) before the end.
+    pub flushes: u64,
+}
+
+struct ChannelState {
+    id: u16,
+    sequence: u32,
+}
+
+/// An MCAP file being written.
+pub struct Recorder {
+    writer: mcap::Writer<BufWriter<File>>,
+    path: PathBuf,
+    channels: BTreeMap<String, ChannelState>,
+    stats: RecordingStats,
+    last_flush: Instant,
+    site: (f64, f64, f64),
+}
+
+impl Recorder {
+    /// Creates `path`: the run's metadata record first (readable even if the run is killed),
+    /// then the raw channels `raw` and the derived channels. `site` is latitude, longitude
+    /// [deg] and height [m] (the alignment rows' position and the pose's origin).
+    pub fn create(
+        path: &Path,
+        run: BTreeMap<String, String>,
+        raw: &[RawChannel],
+        site: (f64, f64, f64),
+    ) -> Result<Recorder, RecordError> {
+        let file = path.display().to_string();
+        let err = |what: &'static str| {
+            let file = file.clone();
+            move |source: mcap::McapError| RecordError::Mcap {
+                file: file.clone(),
+                what,
+                source,
+            }
+        };
+        let out = File::create(path).map_err(|e| err("cannot create it")(e.into()))?;
+        let mut writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .profile("")
+            .library(format!("ins {}", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(out))
+            .map_err(err("cannot start it"))?;
+        writer
+            .write_metadata(&mcap::records::Metadata {
+                name: ch::RUN_METADATA.to_string(),
+                metadata: run,
+            })
+            .map_err(err("writing the run's metadata"))?;
+        let mut channels = BTreeMap::new();
+        for c in raw {
+            let schema = writer
+                .add_schema(c.type_name, ch::RAW_SCHEMA_ENCODING, &c.schema())
+                .map_err(err("adding a schema"))?;
+            let id = writer
+                .add_channel(schema, &c.topic, ch::RAW_ENCODING, &c.metadata())
+                .map_err(err("adding a channel"))?;
+            channels.insert(c.topic.clone(), ChannelState { id, sequence: 0 });
+        }
+        for (topic, name, schema) in derived_channels() {
+            let data = schema.to_string().into_bytes();
+            let schema = writer
+                .add_schema(name, ch::JSON_SCHEMA_ENCODING, &data)
+                .map_err(err("adding a schema"))?;
+            let id = writer
+                .add_channel(schema, topic, ch::JSON_ENCODING, &BTreeMap::new())
+                .map_err(err("adding a channel"))?;
+            channels.insert(topic.to_string(), ChannelState { id, sequence: 0 });
+        }
+        // The metadata and channels are readable from the first second on.
+        writer.flush().map_err(err("flushing"))?;
+        Ok(Recorder {
+            writer,
+            path: path.to_path_buf(),
+            channels,
+            stats: RecordingStats {
+                file: path.to_path_buf(),
+                ..RecordingStats::default()
+            },
+            last_flush: Instant::now(),
+            site,
+        })
+    }
+
+    fn mcap_err(&self, what: &'static str) -> impl Fn(mcap::McapError) -> RecordError + '_ {
+        move |source| RecordError::Mcap {
+            file: self.path.display().to_string(),
+            what,
+            source,
+        }
+    }
+
+    /// Writes one message on `topic` with sample time `t_ns` as its log and publish time.
+    pub fn write(&mut self, topic: &str, t_ns: i64, data: &[u8]) -> Result<(), RecordError> {
+        let Some(c) = self.channels.get_mut(topic) else {
+            return Err(RecordError::UnknownChannel {
+                file: self.path.display().to_string(),
+                topic: topic.to_string(),
+            });
+        };
+        let header = mcap::records::MessageHeader {
+            channel_id: c.id,
+            sequence: c.sequence,
+            log_time: t_ns.max(0) as u64,
+            publish_time: t_ns.max(0) as u64,
+        };
+        c.sequence = c.sequence.wrapping_add(1);
+        let result = self.writer.write_to_known_channel(&header, data);
+        result.map_err(self.mcap_err("writing a message"))?;
+        *self.stats.messages.entry(topic.to_string()).or_default() += 1;
+        Ok(())
+    }
+
+    fn write_json(&mut self, topic: &str, t_ns: i64, v: &Value) -> Result<(), RecordError> {
+        self.write(topic, t_ns, v.to_string().as_bytes())
+    }
+
+    /// Writes the messages of one entry.
+    pub fn write_entry(&mut self, entry: &Entry) -> Result<(), RecordError> {
+        match entry {
+            Entry::Raw { topic, t_ns, bytes } => self.write(topic, *t_ns, bytes),
+            Entry::Missed { topic, count } => {
+                *self.stats.missed.entry(topic.clone()).or_default() += count;
+                Ok(())
+            }
+            Entry::AlignmentRow(a) => {
+                let t = a.header.sensor_time_ns;
+                let (lat, lon, h) = self.site;
+                self.write_json(
+                    ch::LOCATION_TOPIC,
+                    t,
+                    &derived::location_fix(t, lat, lon, h),
+                )?;
+                let pose = derived::pose_in_frame(t, [0.0; 3], a.q_bn);
+                self.write_json(ch::POSE_TOPIC, t, &pose)?;
+                let sol = derived::solution_of_alignment(a, self.site);
+                self.write_json(ch::SOLUTION_TOPIC, t, &sol)?;
+                self.write_json(ch::ALIGNMENT_TOPIC, t, &derived::alignment(a))
+            }
+            Entry::NavigationRow(n) => {
+                let t = n.header.sensor_time_ns;
+                let fix =
+                    derived::location_fix(t, n.lat.to_degrees(), n.lon.to_degrees(), n.height);
+                self.write_json(ch::LOCATION_TOPIC, t, &fix)?;
+                let site = (
+                    self.site.0.to_radians(),
+                    self.site.1.to_radians(),
+                    self.site.2,
+                );
+                let enu = derived::enu_from_site(site, n.lat, n.lon, n.height);
+                let pose = derived::pose_in_frame(t, enu, n.q_bn);
+                self.write_json(ch::POSE_TOPIC, t, &pose)?;
+                let sol = derived::solution_of_navigation(n);
+                self.write_json(ch::SOLUTION_TOPIC, t, &sol)
+            }
+            Entry::Health(h) => {
+                let t = h.header.sensor_time_ns;
+                self.write_json(ch::HEALTH_TOPIC, t, &derived::health(h))
+            }
+        }
+    }
+
+    /// Finishes the chunk and flushes the file if the last flush is [`FLUSH_EVERY`] ago.
+    pub fn flush_if_due(&mut self) -> Result<bool, RecordError> {
+        if self.last_flush.elapsed() < FLUSH_EVERY {
+            return Ok(false);
+        }
+        let result = self.writer.flush();
+        result.map_err(self.mcap_err("flushing"))?;
+        self.last_flush = Instant::now();
+        self.stats.flushes += 1;
+        Ok(true)
+    }
+
+    /// Writes the summary and closes the file.
+    pub fn finish(mut self) -> Result<RecordingStats, RecordError> {
+        let result = self.writer.finish();
+        result.map_err(self.mcap_err("finishing"))?;
+        drop(self.writer);
+        self.stats.bytes = std::fs::metadata(&self.path).map_or(0, |m| m.len());
+        Ok(self.stats)
+    }
+}
+
+/// The derived channels: topic, schema name, JSON schema.
+fn derived_channels() -> Vec<(&'static str, &'static str, Value)> {
+    vec![
+        (
+            ch::LOCATION_TOPIC,
+            ch::LOCATION_SCHEMA,
+            derived::location_fix_schema(),
+        ),
+        (
+            ch::POSE_TOPIC,
+            ch::POSE_SCHEMA,
+            derived::pose_in_frame_schema(),
+        ),
+        (
+            ch::SOLUTION_TOPIC,
+            ch::SOLUTION_SCHEMA,
+            derived::plain_schema(
+                ch::SOLUTION_SCHEMA,
+                "A row of solution.csv (angles in degrees)",
+                &[
+                    "t", "imu_seq", "mode", "lat_deg", "lon_deg", "h_m", "vel_enu", "rpy_deg",
+                    "flags",
+                ],
+            ),
+        ),
+        (
+            ch::ALIGNMENT_TOPIC,
+            ch::ALIGNMENT_SCHEMA,
+            derived::plain_schema(
+                ch::ALIGNMENT_SCHEMA,
+                "The alignment estimate and its 1 sigma (degrees)",
+                &[
+                    "t",
+                    "imu_seq",
+                    "phase",
+                    "rpy_deg",
+                    "sigma_deg",
+                    "residual_accel",
+                    "heading_rate_deg_s",
+                    "time_in_phase_s",
+                    "flags",
+                    "reason",
+                ],
+            ),
+        ),
+        (
+            ch::HEALTH_TOPIC,
+            ch::HEALTH_SCHEMA,
+            derived::plain_schema(
+                ch::HEALTH_SCHEMA,
+                "The health status: IMU stream, latency, stages",
+                &[
+                    "t",
+                    "imu_seq",
+                    "level",
+                    "problems",
+                    "imu_rate_hz",
+                    "imu_samples",
+                    "imu_gaps",
+                    "imu_bad_status",
+                    "latency_p50_ms",
+                    "latency_p99_ms",
+                    "stages",
+                ],
+            ),
+        ),
+    ]
+}
+
+/// What the recording thread is given.
+#[derive(Debug, Clone)]
+pub enum Entry {
+    /// A raw payload on the raw channel `topic`, at sample time `t_ns`.
+    Raw {
+        /// The service name.
+        topic: String,
+        /// Sample time [ns].
+        t_ns: i64,
+        /// The payload's bytes.
+        bytes: Vec<u8>,
+    },
+    /// Inputs of `topic` that never reached the recorder.
+    Missed {
+        /// The service name.
+        topic: String,
+        /// How many.
+        count: u64,
+    },
+    /// The alignment report of a row of `solution.csv`.
+    AlignmentRow(Box<AlignmentState>),
+    /// The navigation solution of a row of `solution.csv`.
+    NavigationRow(Box<NavSolution>),
+    /// A health status.
+    Health(Box<HealthStatus>),
+}
+
+/// A thread that writes a [`Recorder`] from a queue without bound: a sender never waits.
+pub struct RecordingSink {
+    tx: Sender<Entry>,
+    thread: JoinHandle<Result<RecordingStats, RecordError>>,
+    file: String,
+}
+
+impl RecordingSink {
+    /// Starts the thread.
+    pub fn spawn(recorder: Recorder) -> Result<RecordingSink, RecordError> {
+        let (tx, rx) = channel();
+        let file = recorder.path.display().to_string();
+        let thread = std::thread::Builder::new()
+            .name("recording".into())
+            .spawn(move || write_loop(recorder, &rx))
+            .map_err(|_| RecordError::Thread { file: file.clone() })?;
+        Ok(RecordingSink { tx, thread, file })
+    }
+
+    /// A sender for another thread.
+    pub fn sender(&self) -> Sender<Entry> {
+        self.tx.clone()
+    }
+
+    /// Waits until every sender is dropped and everything is written, then finishes the file.
+    pub fn finish(self) -> Result<RecordingStats, RecordError> {
+        drop(self.tx);
+        self.thread
+            .join()
+            .unwrap_or(Err(RecordError::Thread { file: self.file }))
+    }
+}
+
+fn write_loop(mut rec: Recorder, rx: &Receiver<Entry>) -> Result<RecordingStats, RecordError> {
+    let mut failed: Option<RecordError> = None;
+    loop {
+        match rx.recv_timeout(Duration::from_millis(200)) {
+            Ok(entry) => {
+                if failed.is_none()
+                    && let Err(e) = rec.write_entry(&entry)
+                {
+                    tracing::error!("{e}; the recording stops here");
+                    failed = Some(e);
+                }
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        if failed.is_none()
+            && let Err(e) = rec.flush_if_due()
+        {
+            tracing::error!("{e}; the recording stops here");
+            failed = Some(e);
+        }
+    }
+    match failed {
+        Some(e) => Err(e),
+        None => rec.finish(),
+    }
+}
