@@ -10,6 +10,7 @@
 //!   [`truth`]: the truth CSV writer.
 //! - [`source`]: [`Source`], replay or simulation behind one `next_sample()`.
 //! - [`pacer`]: [`Pacer`], real-time or speed-factor pacing on sample time.
+//! - [`recorded`]: replay of an MCAP recording of a run (`ins run --record`).
 //! - [`process`]: the `ins-driver` process (command line, publishing, end of stream).
 //!
 //! Re-exported from `ins-imu` (the record and the recorded-file formats) under the paths they
@@ -63,6 +64,7 @@
 
 pub mod pacer;
 pub mod process;
+pub mod recorded;
 pub mod sensor;
 pub mod sim;
 pub mod source;

@@ -44,6 +44,8 @@ pub enum Source {
     Replay(Box<Replay<BufReader<File>>>),
     /// Simulation (each sample has a truth record).
     Sim(Box<Simulator>),
+    /// The raw IMU samples of an MCAP recording.
+    Recorded(Box<crate::recorded::RecordedImu>),
 }
 
 impl Source {
@@ -75,6 +77,7 @@ impl Source {
         match self {
             Source::Replay(r) => r.next().map(|x| x.map(|s| (s, None))),
             Source::Sim(s) => s.next_sample().map(|(i, t)| Ok((i, Some(t)))),
+            Source::Recorded(r) => r.next().map(|x| x.map(|s| (s, None))),
         }
     }
 
@@ -82,7 +85,7 @@ impl Source {
     pub fn report(&self) -> Option<&ReplayReport> {
         match self {
             Source::Replay(r) => Some(r.report()),
-            Source::Sim(_) => None,
+            Source::Sim(_) | Source::Recorded(_) => None,
         }
     }
 
@@ -91,6 +94,7 @@ impl Source {
         match self {
             Source::Replay(r) => r.progress(),
             Source::Sim(s) => Some(1.0 - s.remaining() as f64 / s.len() as f64),
+            Source::Recorded(_) => None,
         }
     }
 
@@ -99,6 +103,7 @@ impl Source {
         match self {
             Source::Replay(r) => r.nominal_dt(),
             Source::Sim(s) => s.dt(),
+            Source::Recorded(r) => r.nominal_dt(),
         }
     }
 }

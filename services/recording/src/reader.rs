@@ -339,7 +339,7 @@ impl<T: Topic> RawReader<T> {
     }
 
     /// Payloads read so far.
-    pub fn count(&self) -> u64 {
+    pub fn read_count(&self) -> u64 {
         self.index
     }
 }

@@ -65,7 +65,8 @@ pub struct RawSite {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawSource {
-    /// `"sim"` (the simulator) or `"replay"` (a recorded file).
+    /// `"sim"` (the simulator), `"replay"` (a recorded file) or `"recording"` (the raw inputs
+    /// of an MCAP recording of a run, as `ins replay` sets it).
     pub kind: String,
     /// Replay: the recording. Relative paths are relative to the launch file.
     pub path: Option<PathBuf>,
@@ -218,6 +219,8 @@ impl Default for RawRestart {
 pub struct RawOutput {
     /// Directory for `solution.csv` and `summary.json` (none: no files).
     pub dir: Option<PathBuf>,
+    /// Record the run to this MCAP file (`ins run --record`; replay it with `ins replay`).
+    pub record: Option<PathBuf>,
 }
 
 /// Restart policy of a stage.
@@ -275,6 +278,11 @@ pub enum SourcePlan {
         /// Its format, if given.
         format: Option<String>,
     },
+    /// The raw inputs of an MCAP recording of a run (`ins replay`).
+    Recording {
+        /// The `.mcap` file.
+        path: PathBuf,
+    },
 }
 
 /// Phase limits in sample time.
@@ -326,6 +334,8 @@ pub struct LaunchPlan {
     pub stages: BTreeMap<String, StagePlan>,
     /// Output directory.
     pub output_dir: Option<PathBuf>,
+    /// MCAP file to record the run to.
+    pub record: Option<PathBuf>,
 }
 
 /// Reads a launch file (or the built-in default with `path = None`), applies `--set`
@@ -447,6 +457,7 @@ fn validate(raw: RawLaunch, origin: &str, base: &Path) -> Result<LaunchPlan, Con
         mode_plan,
         stages,
         output_dir: raw.output.dir.map(|d| resolve(&d)),
+        record: raw.output.record.map(|d| resolve(&d)),
     })
 }
 
@@ -546,11 +557,25 @@ fn validate_source(s: &RawSource, origin: &str, base: &Path) -> Result<SourcePla
                 format: s.format.clone(),
             }
         }
+        "recording" => {
+            let path = s.path.as_ref().ok_or_else(|| {
+                ConfigError::invalid(origin, "source.path", "a recording needs its .mcap file")
+            })?;
+            let path = resolve(path);
+            if !path.is_file() {
+                return Err(ConfigError::invalid(
+                    origin,
+                    "source.path",
+                    format!("{} does not exist or is not a file", path.display()),
+                ));
+            }
+            SourcePlan::Recording { path }
+        }
         other => {
             return Err(ConfigError::invalid(
                 origin,
                 "source.kind",
-                format!("unknown source kind {other:?}: use \"sim\" or \"replay\""),
+                format!("unknown source kind {other:?}: use \"sim\", \"replay\" or \"recording\""),
             ));
         }
     };

@@ -11,6 +11,7 @@ mod launch;
 mod output;
 mod process;
 mod reactions;
+mod recording;
 mod run;
 mod sequencer;
 mod summary;
@@ -37,6 +38,10 @@ enum Command {
     /// simulated navigation-grade IMU on a stationary base: alignment, then navigation).
     #[command(after_help = commands::run::EXAMPLES)]
     Run(commands::run::RunArgs),
+    /// Replay a recording (`ins run --record FILE.mcap`): its raw inputs through the pipeline
+    /// with the recorded plan; the same solution.csv, byte for byte.
+    #[command(after_help = commands::replay::EXAMPLES)]
+    Replay(commands::replay::ReplayArgs),
     /// Validate a launch file: names the key and the problem of every error.
     Check {
         /// The launch file.
@@ -114,6 +119,7 @@ fn main() -> ExitCode {
             Ok(())
         }
         Command::Run(args) => commands::run::run(args),
+        Command::Replay(args) => commands::replay::replay(args),
         Command::Check { launch, set } => {
             commands::run::check(&launch, &set).map_err(Failure::from)
         }

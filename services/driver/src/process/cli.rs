@@ -103,6 +103,11 @@ pub struct DriverCli {
     /// Format of --imu [default: from the extension: .csv, .imu (psins), .txt (kfgins)].
     #[arg(long, value_enum, requires = "imu", help_heading = "Replay")]
     pub imu_format: Option<FormatArg>,
+    /// Replay the raw IMU samples and height aiding of this MCAP recording (`ins run
+    /// --record`) exactly as they were published.
+    #[arg(long, value_name = "FILE.mcap", conflicts_with_all = ["imu", "baro"],
+          help_heading = "Replay")]
+    pub recording: Option<PathBuf>,
     /// Bad input lines: stop (exit 10–16) or skip and count.
     #[arg(long, value_enum, default_value_t = OnError::Stop, help_heading = "Replay")]
     pub on_error: OnError,

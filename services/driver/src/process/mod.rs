@@ -38,6 +38,7 @@ use ins_runtime::Stage;
 use crate::baro::BaroReader;
 use crate::error::ReplayError;
 use crate::pacer::Pacer;
+use crate::recorded::AidingInput;
 use crate::sim::SimError;
 use crate::truth::TruthCsvWriter;
 use outputs::Outputs;
@@ -102,7 +103,14 @@ pub fn run(cli: &DriverCli) -> (Option<Summary>, Result<(), DriverError>) {
     // Open the inputs first: an input error is reported even if the shared memory is broken,
     // but the streams are still ended below so that consumers finish.
     let source = open_source(cli);
-    let baro = cli.baro.as_ref().map(BaroReader::open).transpose();
+    let baro = match &cli.recording {
+        Some(path) => AidingInput::recorded(path).map(Some),
+        None => cli
+            .baro
+            .as_ref()
+            .map(|p| BaroReader::open(p).map(AidingInput::File))
+            .transpose(),
+    };
     let truth_csv = match cli
         .truth_csv
         .as_ref()

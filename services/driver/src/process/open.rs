@@ -42,6 +42,10 @@ pub fn road_script(lat: f64, lon: f64, h: f64, heading: f64) -> Script {
 
 /// Opens the replay or builds the simulator described by the command line.
 pub fn open_source(cli: &DriverCli) -> Result<Source, DriverError> {
+    if let Some(path) = &cli.recording {
+        let recorded = crate::recorded::RecordedImu::open(path)?;
+        return Ok(Source::Recorded(Box::new(recorded)));
+    }
     if let Some(path) = &cli.imu {
         let config = ReplayConfig {
             policy: policy(cli.on_error),

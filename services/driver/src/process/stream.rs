@@ -1,7 +1,6 @@
 //! The publishing loop: pacing, interleaving of the height aiding, wake-ups of the
 //! subscribers, heartbeats and termination, and the end of the run.
 
-use std::io::BufReader;
 use std::time::{Duration, Instant};
 
 use ins_messages::{HEADER_CUT, Header, HeightAiding, StageState};
@@ -12,9 +11,9 @@ use super::recovery::{Cutter, DriverState, STATE_FORMAT};
 use super::summary::{Progress, Summary};
 use super::wire::{raw_imu, truth_sample};
 use super::{DriverCli, DriverError, OnError, setup};
-use crate::baro::{BaroReader, BaroSample};
 use crate::error::ReplayReport;
 use crate::pacer::{Pace, Pacer};
+use crate::recorded::{AidingInput, AidingSample};
 use crate::source::Source;
 use crate::truth::TruthCsvWriter;
 
@@ -37,9 +36,9 @@ pub(super) struct Driver<'a> {
     stage: &'a Stage,
     outputs: &'a mut Outputs,
     source: Source,
-    baro: Option<BaroReader<BufReader<std::fs::File>>>,
+    baro: Option<AidingInput>,
     baro_report: ReplayReport,
-    pending_baro: Option<BaroSample>,
+    pending_baro: Option<AidingSample>,
     baro_sigma: f64,
     truth_csv: Option<TruthCsvWriter<std::io::BufWriter<std::fs::File>>>,
     pacer: Pacer,
@@ -60,7 +59,7 @@ impl<'a> Driver<'a> {
         stage: &'a Stage,
         outputs: &'a mut Outputs,
         source: Source,
-        baro: Option<BaroReader<BufReader<std::fs::File>>>,
+        baro: Option<AidingInput>,
         truth_csv: Option<TruthCsvWriter<std::io::BufWriter<std::fs::File>>>,
         cli: &DriverCli,
     ) -> Self {
@@ -198,7 +197,7 @@ impl<'a> Driver<'a> {
     }
 
     /// The next height measurement, skipping (and counting) bad lines under the skip policy.
-    fn pull_baro(&mut self) -> Result<Option<BaroSample>, DriverError> {
+    fn pull_baro(&mut self) -> Result<Option<AidingSample>, DriverError> {
         let Some(reader) = self.baro.as_mut() else {
             return Ok(None);
         };
@@ -232,7 +231,7 @@ impl<'a> Driver<'a> {
                     ..Header::default()
                 },
                 height: b.height_m,
-                sigma: self.baro_sigma,
+                sigma: b.sigma.unwrap_or(self.baro_sigma),
             };
             self.outputs
                 .aiding

@@ -18,6 +18,7 @@ Examples:
                                             navigate from a known attitude, no alignment
   ins run launch/default.toml --set source.duration_s=300 --set site.lat_deg=40
   ins run --realtime                        pace the replay at the sensor rate
+  ins run --record run.mcap --out out/      ... recording it (replay: ins replay run.mcap)
 
 Exit status: 0 on success; 1 with a message saying what is wrong (set-up, bad input, a fault,
 an interruption); 2 bad arguments; 3 the run completed but IMU samples were lost on the way
@@ -96,6 +97,10 @@ pub struct RunArgs {
     /// Override any launch-file value, e.g. --set source.duration_s=300.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
+    /// Record the run to FILE.mcap: its raw inputs (to replay it exactly with `ins replay`)
+    /// and channels Foxglove and Lichtblick show (map, pose, plots).
+    #[arg(long, value_name = "FILE.mcap", conflicts_with_all = ["resume", "in_process"])]
+    pub record: Option<PathBuf>,
 }
 
 impl RunArgs {
@@ -245,6 +250,9 @@ pub fn run(args: RunArgs) -> Result<(), crate::Failure> {
     if let Some(o) = &args.out {
         set.push(format!("output.dir={}", absolute(o)));
     }
+    if let Some(r) = &args.record {
+        set.push(format!("output.record={}", absolute(r)));
+    }
     set.extend(args.set.iter().cloned());
     let initial_attitude = args
         .initial_attitude
@@ -311,9 +319,19 @@ fn resume(dir: &Path) -> Result<(), crate::Failure> {
     start(&plan, &opts)
 }
 
-fn start(plan: &crate::launch::LaunchPlan, opts: &RunOptions) -> Result<(), crate::Failure> {
+/// Runs a checked plan (the pipeline, or in this process) and maps the outcome to a failure.
+pub fn start(plan: &crate::launch::LaunchPlan, opts: &RunOptions) -> Result<(), crate::Failure> {
     if let Some(dir) = &plan.output_dir {
         prepare_output(dir).map_err(|e| e.to_string())?;
+    }
+    if opts.in_process
+        && (plan.record.is_some() || matches!(plan.source, launch::SourcePlan::Recording { .. }))
+    {
+        return Err(crate::Failure::from(
+            "--in-process neither records nor replays recordings: run the pipeline (without \
+             --in-process)"
+                .to_string(),
+        ));
     }
     let result = if opts.in_process {
         crate::inprocess::run(plan, opts)
@@ -341,7 +359,9 @@ pub fn check(path: &Path, set: &[String]) -> Result<(), String> {
         plan.stages.len(),
         match &plan.source {
             launch::SourcePlan::Sim { .. } => "simulator".to_string(),
-            launch::SourcePlan::Replay { path, .. } => path.display().to_string(),
+            launch::SourcePlan::Replay { path, .. } | launch::SourcePlan::Recording { path } => {
+                path.display().to_string()
+            }
         },
         plan.runtime.domain
     );

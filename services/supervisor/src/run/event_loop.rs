@@ -123,6 +123,8 @@ pub struct Supervisor<'a> {
     last_data_at: Instant,
     done_at: Option<Instant>,
     progress: Option<Instant>,
+    /// The derived channels of `ins run --record`.
+    pub tap: Option<crate::recording::Tap>,
 }
 
 impl<'a> Supervisor<'a> {
@@ -182,6 +184,7 @@ impl<'a> Supervisor<'a> {
             last_data_at: now,
             done_at: None,
             progress: std::io::stderr().is_terminal().then_some(now),
+            tap: None,
         }
     }
 
@@ -419,8 +422,12 @@ impl<'a> Supervisor<'a> {
             return false;
         }
         self.accounting.reflect(r.header.imu_seq);
+        let rows = self.writer.rows();
         if let Err(e) = self.writer.push(alignment_row(&r, self.plan.site)) {
             self.write_error = Some(e.to_string());
+        }
+        if let Some(t) = self.tap.as_mut() {
+            t.alignment(&r, self.writer.rows() > rows);
         }
         let cut = r.header.flags & HEADER_CUT != 0;
         if r.flags & ALIGN_CHECKPOINT == 0 {
@@ -477,8 +484,12 @@ impl<'a> Supervisor<'a> {
         }
         self.accounting.reflect(n.header.imu_seq);
         self.navigation.first.get_or_insert(n);
+        let rows = self.writer.rows();
         if let Err(e) = self.writer.push(nav_row(&n)) {
             self.write_error = Some(e.to_string());
+        }
+        if let Some(t) = self.tap.as_mut() {
+            t.navigation(&n, self.writer.rows() > rows);
         }
         self.navigation.last = Some(n);
         n.header.flags & HEADER_CUT != 0
@@ -551,6 +562,9 @@ impl<'a> Supervisor<'a> {
     }
 
     fn on_health(&mut self, hs: HealthStatus) {
+        if let Some(t) = &self.tap {
+            t.health(&hs);
+        }
         let reactions = self
             .health
             .on_status(&hs, self.navigation.done, self.fault.is_some());
@@ -712,8 +726,12 @@ impl<'a> Supervisor<'a> {
             j.finish();
         }
         let _ = ins_runtime::cleanup::cleanup_dead_nodes(self.domain);
+        let rows = self.writer.rows();
         if let Err(e) = self.writer.finish() {
             self.write_error = Some(e.to_string());
+        }
+        if let Some(t) = self.tap.as_mut() {
+            t.finished(self.writer.rows() > rows);
         }
     }
 

@@ -87,6 +87,7 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
         None => navigate_command(&mut commander, opts, true),
     };
     mark("ports");
+    let recording = crate::recording::start(plan, &domain, opts)?;
     let mut children = start_stages(plan, aligning, resume.as_ref().map(|r| &r.restore))?;
     mark("stages started");
     let simulated = matches!(plan.source, SourcePlan::Sim { .. });
@@ -104,12 +105,18 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
                 persist::write_plan(k.dir(), stored).map_err(RunFailure::Setup)?;
             }
             Ok((w, k))
+        })
+        .and_then(|x| {
+            // The recorder is connected before the driver may start (it waits for us).
+            recording.as_ref().map_or(Ok(()), |r| r.wait_ready())?;
+            Ok(x)
         });
     let (writer, keeper) = match opened {
         Ok(x) => x,
         Err(e) => {
             children.shutdown(Duration::from_secs(2));
             drop(ports);
+            drop(recording);
             remove_domain(&domain);
             return Err(e);
         }
@@ -117,6 +124,7 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     ports.stage.set_state(StageState::Ready);
     mark("connected");
     let mut sup = Supervisor::new(plan, &domain, commander, children, writer, keeper, navigate);
+    sup.tap = recording.as_ref().map(|r| r.tap());
     if let Some(r) = &resume {
         sup.apply(&r.snapshot, &ports);
         eprintln!(
@@ -140,7 +148,13 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
             false
         }
     };
-    let summary = summary_json(&sup.record());
+    let recorded = recording.map(|r| r.finish(sup.tap.take()));
+    let mut summary = summary_json(&sup.record());
+    if let Some(r) = recorded
+        && let Err(e) = crate::recording::report(&mut summary, r)
+    {
+        sup.write_error.get_or_insert(e);
+    }
     if let Some(dir) = &plan.output_dir {
         let text = serde_json::to_string_pretty(&summary).unwrap_or_default();
         if let Err(e) = std::fs::write(dir.join("summary.json"), text + "\n") {

@@ -61,6 +61,9 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
                         seed.to_string(),
                     ]);
                 }
+                SourcePlan::Recording { path } => {
+                    a.extend(["--recording".into(), path.display().to_string()]);
+                }
                 SourcePlan::Replay { path, format } => {
                     a.extend(["--imu".into(), path.display().to_string()]);
                     if let Some(f) = format {
