@@ -44,7 +44,9 @@ pub mod writer;
 
 use std::collections::BTreeMap;
 
-pub use reader::{ChannelInfo, RawReader, RecordingError, RecordingInfo, count_messages};
+pub use reader::{
+    ChannelInfo, LayoutMismatch, RawReader, RecordingError, RecordingInfo, count_messages,
+};
 pub use writer::{Entry, RecordError, Recorder, RecordingSink, RecordingStats};
 
 /// The `ins.run` metadata of a recording: the protocol version, this build's version, the run's

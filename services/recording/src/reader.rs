@@ -50,30 +50,8 @@ pub enum RecordingError {
         ours: u32,
     },
     /// A raw channel's layout is not this build's.
-    #[error(
-        "recording {file}: channel {topic} carries {recorded_type} with layout fingerprint \
-         {recorded_fingerprint} ({recorded_size} bytes), but this build's {our_type} has \
-         {our_fingerprint} ({our_size} bytes): recorded by another layout of the wire types, \
-         it cannot be replayed exactly"
-    )]
-    Layout {
-        /// The file.
-        file: String,
-        /// The channel.
-        topic: String,
-        /// The recorded type name.
-        recorded_type: String,
-        /// The recorded fingerprint.
-        recorded_fingerprint: String,
-        /// The recorded size.
-        recorded_size: String,
-        /// This build's type name.
-        our_type: String,
-        /// This build's fingerprint.
-        our_fingerprint: String,
-        /// This build's size.
-        our_size: usize,
-    },
+    #[error("{0}")]
+    Layout(Box<LayoutMismatch>),
     /// A channel a replay needs is missing.
     #[error("recording {file}: no channel {topic}{hint}")]
     MissingChannel {
@@ -98,6 +76,33 @@ pub enum RecordingError {
         /// The payload size.
         size: usize,
     },
+}
+
+/// A raw channel recorded with another layout than this build's.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "recording {file}: channel {topic} carries {recorded_type} with layout fingerprint \
+     {recorded_fingerprint} ({recorded_size} bytes), but this build's {our_type} has \
+     {our_fingerprint} ({our_size} bytes): recorded by another layout of the wire types, it \
+     cannot be replayed exactly"
+)]
+pub struct LayoutMismatch {
+    /// The file.
+    pub file: String,
+    /// The channel.
+    pub topic: String,
+    /// The recorded type name.
+    pub recorded_type: String,
+    /// The recorded fingerprint.
+    pub recorded_fingerprint: String,
+    /// The recorded size.
+    pub recorded_size: String,
+    /// This build's type name.
+    pub our_type: String,
+    /// This build's fingerprint.
+    pub our_fingerprint: String,
+    /// This build's size.
+    pub our_size: usize,
 }
 
 /// A channel as recorded.
@@ -126,16 +131,23 @@ pub struct RecordingInfo {
     pub channels: BTreeMap<String, ChannelInfo>,
 }
 
-/// Reads the records of `source` in file order (chunks decompressed), calling `f` for each
-/// until it returns `false`; a file cut short ends the walk without an error (a killed run).
-fn walk_records<R: Read>(
-    mut source: R,
-    file: &str,
-    mut f: impl FnMut(Record<'_>) -> bool,
-) -> Result<(), RecordingError> {
+/// Reads the records of the file at `path` in file order (chunks decompressed), calling `f`
+/// for each until it returns `false`. In a file whose writer did not finish it (a killed run)
+/// whatever cannot be read after the last complete chunk ends the walk without an error.
+fn walk_records(path: &Path, mut f: impl FnMut(Record<'_>) -> bool) -> Result<(), RecordingError> {
+    let file = path.display().to_string();
+    let open = File::open(path).map_err(|e| RecordingError::Read {
+        file: file.clone(),
+        reason: e.to_string(),
+    })?;
+    let finished = is_finished(path).map_err(|e| RecordingError::Read {
+        file: file.clone(),
+        reason: e.to_string(),
+    })?;
+    let mut source = BufReader::new(open);
     let mut reader = LinearReader::new();
     let read_err = |reason: String| RecordingError::Read {
-        file: file.to_string(),
+        file: file.clone(),
         reason,
     };
     while let Some(event) = reader.next_event() {
@@ -151,13 +163,18 @@ fn walk_records<R: Read>(
                 reader.notify_read(n);
             }
             Ok(LinearReadEvent::Record { data, opcode }) => {
-                let record =
-                    mcap::parse_record(opcode, data).map_err(|e| read_err(e.to_string()))?;
-                if !f(record) {
-                    return Ok(());
+                match mcap::parse_record(opcode, data) {
+                    Ok(record) => {
+                        if !f(record) {
+                            return Ok(());
+                        }
+                    }
+                    Err(_) if !finished => return Ok(()),
+                    Err(e) => return Err(read_err(e.to_string())),
                 }
             }
             Err(mcap::McapError::UnexpectedEof) => return Ok(()),
+            Err(_) if !finished => return Ok(()),
             Err(e) => return Err(read_err(e.to_string())),
         }
     }
@@ -165,18 +182,16 @@ fn walk_records<R: Read>(
 }
 
 impl RecordingInfo {
-    /// Reads the run's metadata and the channels from the start of `path` (up to the first
-    /// message: the recorder writes them before any).
+    /// Reads the run's metadata and the channels from the start of `path`: up to the first
+    /// message once the input channels are known (`ins` writes them all before any message;
+    /// another writer may add a channel with its first message).
     pub fn open(path: &Path) -> Result<RecordingInfo, RecordingError> {
         let file = path.display().to_string();
-        let f = File::open(path).map_err(|e| RecordingError::Read {
-            file: file.clone(),
-            reason: e.to_string(),
-        })?;
+        let inputs: Vec<String> = ch::input_channels().into_iter().map(|c| c.topic).collect();
         let mut run = None;
         let mut schemas: BTreeMap<u16, (String, String)> = BTreeMap::new();
         let mut channels = BTreeMap::new();
-        walk_records(BufReader::new(f), &file, |r| match r {
+        walk_records(path, |r| match r {
             Record::Metadata(m) if m.name == ch::RUN_METADATA => {
                 run = Some(m.metadata);
                 true
@@ -200,7 +215,8 @@ impl RecordingInfo {
                 );
                 true
             }
-            Record::Message { .. } | Record::DataEnd(_) => false,
+            Record::Message { .. } => !inputs.iter().all(|t| channels.contains_key(t)),
+            Record::DataEnd(_) => false,
             _ => true,
         })?;
         let run = run.ok_or(RecordingError::NotARecording { file: file.clone() })?;
@@ -252,7 +268,7 @@ impl RecordingInfo {
             || get(ch::META_SIZE) != ours.size.to_string()
             || c.message_encoding != ch::RAW_ENCODING
         {
-            return Err(RecordingError::Layout {
+            return Err(RecordingError::Layout(Box::new(LayoutMismatch {
                 file: self.file(),
                 topic: ours.topic,
                 recorded_type: get(ch::META_TYPE_NAME),
@@ -261,7 +277,7 @@ impl RecordingInfo {
                 our_type: ours.type_name.to_string(),
                 our_fingerprint: fingerprint,
                 our_size: ours.size,
-            });
+            })));
         }
         Ok(())
     }
@@ -277,14 +293,9 @@ impl RecordingInfo {
 
 /// Counts the messages per topic of a whole recording (a file cut short: up to the cut).
 pub fn count_messages(path: &Path) -> Result<BTreeMap<String, u64>, RecordingError> {
-    let file = path.display().to_string();
-    let f = File::open(path).map_err(|e| RecordingError::Read {
-        file: file.clone(),
-        reason: e.to_string(),
-    })?;
     let mut topics: BTreeMap<u16, String> = BTreeMap::new();
     let mut counts: BTreeMap<String, u64> = BTreeMap::new();
-    walk_records(BufReader::new(f), &file, |r| {
+    walk_records(path, |r| {
         match r {
             Record::Channel(c) => {
                 counts.entry(c.topic.clone()).or_default();
@@ -302,13 +313,33 @@ pub fn count_messages(path: &Path) -> Result<BTreeMap<String, u64>, RecordingErr
     Ok(counts)
 }
 
-/// The payloads of one raw channel in file order. A file cut short (a killed run) ends after
-/// its last complete chunk: [`RawReader::truncated`] then says so.
+/// The MCAP magic that ends a finished file.
+const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+
+/// Whether the file at `path` ends with the MCAP magic (its writer finished it); a killed
+/// run's recording does not.
+pub fn is_finished(path: &Path) -> std::io::Result<bool> {
+    use std::io::{Seek, SeekFrom};
+    let mut f = File::open(path)?;
+    let len = f.seek(SeekFrom::End(0))?;
+    if len < 16 {
+        return Ok(false);
+    }
+    f.seek(SeekFrom::End(-8))?;
+    let mut tail = [0u8; 8];
+    f.read_exact(&mut tail)?;
+    Ok(&tail == MAGIC)
+}
+
+/// The payloads of one raw channel in file order. A file whose run was killed (not finished)
+/// ends after its last complete chunk: whatever follows it (a chunk cut short, its length
+/// never written) ends the reading, and [`RawReader::truncated`] says so.
 pub struct RawReader<T: Topic> {
     messages: mcap::io::MessageReader<BufReader<File>>,
     topic: String,
     file: String,
     index: u64,
+    finished: bool,
     truncated: bool,
     _payload: PhantomData<T>,
 }
@@ -322,11 +353,16 @@ impl<T: Topic> RawReader<T> {
             file: file.clone(),
             reason: e.to_string(),
         })?;
+        let finished = is_finished(&info.path).map_err(|e| RecordingError::Read {
+            file: file.clone(),
+            reason: e.to_string(),
+        })?;
         Ok(RawReader {
             messages: mcap::io::MessageReader::new(BufReader::new(f)),
             topic: T::SPEC.service_name(),
             file,
             index: 0,
+            finished,
             truncated: false,
             _payload: PhantomData,
         })
@@ -352,6 +388,10 @@ impl<T: Topic> Iterator for RawReader<T> {
             let m = match self.messages.next()? {
                 Ok(m) => m,
                 Err(mcap::McapError::UnexpectedEof) => {
+                    self.truncated = true;
+                    return None;
+                }
+                Err(_) if !self.finished => {
                     self.truncated = true;
                     return None;
                 }

@@ -284,8 +284,10 @@ fn connect<T: Topic>(input: &Input<T>, stop: &AtomicBool) -> Result<(), String> 
     }
 }
 
-/// A row's source, kept until it is known whether it becomes a row.
+/// A row's source, kept until it is known whether it becomes a row (one value, overwritten for
+/// every sample: no allocation per sample).
 #[derive(Clone, Copy)]
+#[allow(clippy::large_enum_variant)]
 enum Pending {
     Alignment(AlignmentState),
     Navigation(NavSolution),
