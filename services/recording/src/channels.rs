@@ -154,6 +154,7 @@ mod tests {
         assert_eq!(ch[0].topic, "ins/v1/imu/raw");
         assert_eq!(ch[0].type_name, "ins::RawImu/v1");
         assert_eq!(ch[0].size, size_of::<ins_messages::RawImu>());
+        assert_eq!(ch[0].size, 112);
         assert_eq!(
             ch[0].fingerprint,
             <ins_messages::RawImu as Layout>::FINGERPRINT

@@ -452,3 +452,49 @@ fn a_recording_of_another_layout_is_refused_by_name() {
     // Refused before anything started.
     assert_clean(&domain);
 }
+
+#[test]
+fn a_recording_loses_nothing_when_the_driver_is_killed_and_restarted() {
+    let domain = unique_domain("recrestart");
+    let _g = DomainGuard(domain.clone());
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("run.mcap");
+    let (first, again) = (dir.path().join("first"), dir.path().join("again"));
+    let first_s = first.display().to_string();
+    let mut args = road_args(&first_s, Some("10"));
+    args.extend(["--record".into(), rec.display().to_string()]);
+    let a: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut p = Proc::spawn("ins", ins(&domain, &a));
+    // During the navigation: the restarted driver re-reads up to its checkpoint and repeats
+    // what its consumers may not have taken; the recorder takes each sample once.
+    signal_at(
+        &domain,
+        "driver",
+        150.0,
+        libc::SIGKILL,
+        Duration::from_secs(120),
+    );
+    let (status, lines) = p.wait_exit(LONG);
+    assert!(status.success(), "ins failed ({status}): {lines:?}");
+    let summary = read_summary(&first);
+    assert!(summary["stages"]["driver"]["restarts"].as_u64().unwrap() >= 1);
+    assert_eq!(summary["recording"]["missed"], 0, "{summary}");
+    assert_eq!(summary["recording"]["messages"]["ins/v1/imu/raw"], 22_000);
+    run_ok(
+        &domain,
+        &[
+            "replay",
+            &rec.display().to_string(),
+            "--out",
+            &again.display().to_string(),
+        ],
+    );
+    let a = std::fs::read(first.join("solution.csv")).unwrap();
+    let b = std::fs::read(again.join("solution.csv")).unwrap();
+    assert!(
+        a == b,
+        "the replay differs (kept in {})",
+        dir.keep().display()
+    );
+    assert_clean(&domain);
+}
