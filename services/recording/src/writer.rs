@@ -34,6 +34,15 @@ pub enum RecordError {
         #[source]
         source: mcap::McapError,
     },
+    /// The file cannot be created.
+    #[error("recording {file}: cannot create it: {source}")]
+    Create {
+        /// The file.
+        file: String,
+        /// The operating system's error.
+        #[source]
+        source: std::io::Error,
+    },
     /// A message for a channel the recording does not have.
     #[error("recording {file}: no channel {topic}")]
     UnknownChannel {
@@ -100,7 +109,10 @@ impl Recorder {
                 source,
             }
         };
-        let out = File::create(path).map_err(|e| err("cannot create it")(e.into()))?;
+        let out = File::create(path).map_err(|source| RecordError::Create {
+            file: file.clone(),
+            source,
+        })?;
         let mut writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .profile("")
