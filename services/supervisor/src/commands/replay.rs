@@ -194,6 +194,47 @@ mod tests {
         );
     }
 
+    /// Overrides that make every stage's executable one that exists here.
+    fn with_exes(extra: &[&str]) -> Vec<String> {
+        let mut v: Vec<String> = launch::STAGES
+            .iter()
+            .map(|s| format!("stages.{s}.exe=\"/bin/sh\""))
+            .collect();
+        v.extend(extra.iter().map(|s| s.to_string()));
+        v
+    }
+
+    #[test]
+    fn output_record_is_a_path_of_the_launch_file() {
+        let base = Path::new("/srv/runs");
+        let plan = launch::load_text(
+            "x.toml",
+            launch::DEFAULT_LAUNCH,
+            base,
+            &with_exes(&["output.record=\"day1.mcap\""]),
+        )
+        .unwrap();
+        assert_eq!(
+            plan.record.as_deref(),
+            Some(Path::new("/srv/runs/day1.mcap"))
+        );
+        let bad = launch::load_text(
+            "x.toml",
+            launch::DEFAULT_LAUNCH,
+            base,
+            &with_exes(&[
+                "source.kind=\"recording\"",
+                "source.path=\"/nowhere/r.mcap\"",
+            ]),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            bad.contains("source.path") && bad.contains("/nowhere/r.mcap"),
+            "{bad}"
+        );
+    }
+
     #[test]
     fn an_unaided_run_gives_the_navigation_no_aiding() {
         let s = stored(launch::DEFAULT_LAUNCH, &["source.duration_s=60"]);
