@@ -4,6 +4,7 @@ pub mod bench;
 pub mod calibrate;
 pub mod doctor;
 pub mod procs;
+pub mod replay;
 pub mod run;
 pub mod soak;
 

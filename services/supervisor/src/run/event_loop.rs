@@ -129,6 +129,8 @@ pub struct Supervisor<'a> {
     progress: Option<Instant>,
     /// systemd notifications (with `NOTIFY_SOCKET`).
     notifier: Notifier,
+    /// The derived channels of `ins run --record`.
+    pub tap: Option<crate::recording::Tap>,
 }
 
 impl<'a> Supervisor<'a> {
@@ -190,6 +192,7 @@ impl<'a> Supervisor<'a> {
             done_at: None,
             progress: std::io::stderr().is_terminal().then_some(now),
             notifier: Notifier::from_env(Duration::from_millis(plan.runtime.stale_after_ms)),
+            tap: None,
         }
     }
 
@@ -428,8 +431,12 @@ impl<'a> Supervisor<'a> {
             return false;
         }
         self.accounting.reflect(r.header.imu_seq);
+        let rows = self.writer.rows();
         if let Err(e) = self.writer.push(alignment_row(&r, self.plan.site)) {
             self.write_error = Some(e.to_string());
+        }
+        if let Some(t) = self.tap.as_mut() {
+            t.alignment(&r, self.writer.rows() > rows);
         }
         let cut = r.header.flags & HEADER_CUT != 0;
         if r.flags & ALIGN_CHECKPOINT == 0 {
@@ -492,8 +499,12 @@ impl<'a> Supervisor<'a> {
             );
         }
         self.navigation.first.get_or_insert(n);
+        let rows = self.writer.rows();
         if let Err(e) = self.writer.push(nav_row(&n)) {
             self.write_error = Some(e.to_string());
+        }
+        if let Some(t) = self.tap.as_mut() {
+            t.navigation(&n, self.writer.rows() > rows);
         }
         self.navigation.last = Some(n);
         n.header.flags & HEADER_CUT != 0
@@ -567,6 +578,9 @@ impl<'a> Supervisor<'a> {
 
     fn on_health(&mut self, hs: HealthStatus) {
         self.notifier.on_health(hs.level);
+        if let Some(t) = &self.tap {
+            t.health(&hs);
+        }
         let reactions = self
             .health
             .on_status(&hs, self.navigation.done, self.fault.is_some());
@@ -764,8 +778,12 @@ impl<'a> Supervisor<'a> {
             j.finish();
         }
         let _ = ins_runtime::cleanup::cleanup_dead_nodes(self.domain);
+        let rows = self.writer.rows();
         if let Err(e) = self.writer.finish() {
             self.write_error = Some(e.to_string());
+        }
+        if let Some(t) = self.tap.as_mut() {
+            t.finished(self.writer.rows() > rows);
         }
     }
 
