@@ -39,6 +39,29 @@ pub(crate) type Svc = ipc::Service;
 /// Service attribute holding the payload's layout fingerprint.
 pub const LAYOUT_ATTRIBUTE: &str = "ins.layout";
 
+/// Port-name prefix of a tool's subscriber (`ins topics/echo/hz/status`): publishers never
+/// wait for such a subscriber, they drop what does not fit its queue, uncounted, so a tool
+/// watching a run never slows it nor changes its figures.
+pub const TOOL_PORT_PREFIX: &str = "ins.tool";
+
+/// Whether the subscriber with port id `receiver` on `service` is a tool's (named with
+/// [`TOOL_PORT_PREFIX`]).
+fn is_tool_subscriber<P>(service: &PubSubFactory<Svc, P, ()>, receiver: u128) -> bool
+where
+    P: iceoryx2::prelude::ZeroCopySend + core::fmt::Debug,
+{
+    let mut tool = false;
+    service.dynamic_config().list_subscribers(|d| {
+        if d.subscriber_id.value() == receiver {
+            tool = d.subscriber_name.as_str().starts_with(TOOL_PORT_PREFIX);
+            CallbackProgression::Stop
+        } else {
+            CallbackProgression::Continue
+        }
+    });
+    tool
+}
+
 /// The data service of a topic and its wake-up event service.
 pub(crate) type TopicServices<T> = (
     PubSubFactory<Svc, <T as Topic>::Payload, ()>,
@@ -146,13 +169,15 @@ const RECOVERED_AFTER: Duration = Duration::from_millis(100);
 struct Receiver {
     last_full: Instant,
     given_up: bool,
+    /// A tool's subscriber (see [`TOOL_PORT_PREFIX`]): never waited for, drops not counted.
+    tool: bool,
 }
 
 /// The sending end of a topic.
 pub struct Output<T: Topic> {
     publisher: Publisher<Svc, T::Payload, ()>,
     notifier: Notifier<Svc>,
-    service: PubSubFactory<Svc, T::Payload, ()>,
+    service: Arc<PubSubFactory<Svc, T::Payload, ()>>,
     name: String,
     stage: StageId,
     seq: Rc<Cell<u64>>,
@@ -169,6 +194,9 @@ impl<T: Topic> Output<T> {
         shared: Arc<Shared>,
     ) -> Result<Self, SetupError> {
         let (service, event) = open_topic::<T>(node, domain)?;
+        // Shared with the back-pressure handler, which tells a tool's subscriber by its name.
+        let service = Arc::new(service);
+        let handler_service = service.clone();
         let name = T::SPEC.service_name();
         let port_err = |port: &'static str, reason: String| SetupError::Port {
             port,
@@ -191,10 +219,16 @@ impl<T: Topic> Output<T> {
                     .set_backpressure_handler(move |info: &BackpressureInfo| {
                         let now = Instant::now();
                         let mut receivers = receivers.lock().unwrap_or_else(|p| p.into_inner());
-                        let r = receivers.entry(info.receiver_port_id).or_insert(Receiver {
-                            last_full: now,
-                            given_up: false,
-                        });
+                        let r = receivers
+                            .entry(info.receiver_port_id)
+                            .or_insert_with(|| Receiver {
+                                last_full: now,
+                                given_up: false,
+                                tool: is_tool_subscriber(&handler_service, info.receiver_port_id),
+                            });
+                        if r.tool {
+                            return BackpressureAction::DiscardData;
+                        }
                         if r.given_up && now.duration_since(r.last_full) > RECOVERED_AFTER {
                             r.given_up = false;
                         }
@@ -236,12 +270,21 @@ impl<T: Topic> Output<T> {
                         }
                     })
             }
-            Delivery::DropAndCount => builder
-                .backpressure_strategy(BackpressureStrategy::DiscardData)
-                .set_backpressure_handler(move |_: &BackpressureInfo| {
-                    handler_shared.undelivered.fetch_add(1, Ordering::Relaxed);
-                    BackpressureAction::DiscardData
-                }),
+            Delivery::DropAndCount => {
+                let tools = Mutex::new(HashMap::<u128, bool>::new());
+                builder
+                    .backpressure_strategy(BackpressureStrategy::DiscardData)
+                    .set_backpressure_handler(move |info: &BackpressureInfo| {
+                        let mut tools = tools.lock().unwrap_or_else(|p| p.into_inner());
+                        let tool = *tools.entry(info.receiver_port_id).or_insert_with(|| {
+                            is_tool_subscriber(&handler_service, info.receiver_port_id)
+                        });
+                        if !tool {
+                            handler_shared.undelivered.fetch_add(1, Ordering::Relaxed);
+                        }
+                        BackpressureAction::DiscardData
+                    })
+            }
         };
         let publisher = builder
             .create()
