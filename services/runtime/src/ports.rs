@@ -219,13 +219,17 @@ impl<T: Topic> Output<T> {
                     .set_backpressure_handler(move |info: &BackpressureInfo| {
                         let now = Instant::now();
                         let mut receivers = receivers.lock().unwrap_or_else(|p| p.into_inner());
-                        let r = receivers
-                            .entry(info.receiver_port_id)
-                            .or_insert_with(|| Receiver {
-                                last_full: now,
-                                given_up: false,
-                                tool: is_tool_subscriber(&handler_service, info.receiver_port_id),
-                            });
+                        let r =
+                            receivers
+                                .entry(info.receiver_port_id)
+                                .or_insert_with(|| Receiver {
+                                    last_full: now,
+                                    given_up: false,
+                                    tool: is_tool_subscriber(
+                                        &handler_service,
+                                        info.receiver_port_id,
+                                    ),
+                                });
                         if r.tool {
                             return BackpressureAction::DiscardData;
                         }

@@ -6,6 +6,7 @@ mod checkpoints;
 mod commander;
 mod commands;
 mod inprocess;
+mod introspect;
 mod janitor;
 mod launch;
 mod output;
@@ -14,6 +15,7 @@ mod reactions;
 mod run;
 mod sequencer;
 mod summary;
+mod traces;
 mod truth;
 mod watch;
 
@@ -54,6 +56,15 @@ enum Command {
     /// composition's), latency at 200 Hz against a bare iceoryx2 chain, CPU at 200 Hz, and
     /// the cost of longer data.
     Bench(commands::bench::BenchArgs),
+    /// List the services of a running system: payload types, publishers, subscribers.
+    Topics(introspect::TopicsArgs),
+    /// Print the samples of a topic of a running system, decoded (e.g. `ins echo
+    /// navigation/solution --count 5 --json`).
+    Echo(introspect::EchoArgs),
+    /// A line a second about a topic of a running system: rate_hz, jitter, gaps.
+    Hz(introspect::HzArgs),
+    /// The mode, the stages, heartbeat ages, drops and losses of a running system.
+    Status(introspect::StatusArgs),
     /// One hop of the bench's bare chain (internal).
     #[command(hide = true)]
     BenchHop(commands::bench::HopArgs),
@@ -96,7 +107,12 @@ pub const EXIT_LOST: u8 = 3;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if !matches!(cli.command, Command::Clean { .. } | Command::BenchHop(_)) {
+    // The introspection tools never clean up anything: they only look.
+    let looks_only = matches!(
+        cli.command,
+        Command::Topics(_) | Command::Echo(_) | Command::Hz(_) | Command::Status(_)
+    );
+    if !looks_only && !matches!(cli.command, Command::Clean { .. } | Command::BenchHop(_)) {
         // What killed runs left behind goes with the next command (a domain idle for 2 s
         // without a live process: one just being created is left alone).
         for (domain, files) in
@@ -114,6 +130,10 @@ fn main() -> ExitCode {
             Ok(())
         }
         Command::Run(args) => commands::run::run(args),
+        Command::Topics(args) => introspect::topics(args),
+        Command::Echo(args) => introspect::echo(args),
+        Command::Hz(args) => introspect::hz(args),
+        Command::Status(args) => introspect::status(args),
         Command::Check { launch, set } => {
             commands::run::check(&launch, &set).map_err(Failure::from)
         }

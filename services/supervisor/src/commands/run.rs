@@ -93,6 +93,10 @@ pub struct RunArgs {
     /// Write DIR/solution.csv and DIR/summary.json.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Run in this domain (default: the launch file's `runtime.domain`, `auto`: one per run),
+    /// to watch it with `ins status --domain NAME` and the other introspection commands.
+    #[arg(long, value_name = "NAME", conflicts_with = "resume")]
+    pub domain: Option<String>,
     /// Override any launch-file value, e.g. --set source.duration_s=300.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
@@ -244,6 +248,9 @@ pub fn run(args: RunArgs) -> Result<(), crate::Failure> {
     }
     if let Some(o) = &args.out {
         set.push(format!("output.dir={}", absolute(o)));
+    }
+    if let Some(d) = &args.domain {
+        set.push(format!("runtime.domain={}", toml::Value::String(d.clone())));
     }
     set.extend(args.set.iter().cloned());
     let initial_attitude = args

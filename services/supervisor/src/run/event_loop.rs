@@ -23,6 +23,7 @@ use crate::process::{ChildEvent, Children};
 use crate::reactions::{HealthReactions, Reaction};
 use crate::sequencer::Sequencer;
 use crate::summary::{RunRecord, StageRecord};
+use crate::traces::Traces;
 use crate::truth::TruthKeeper;
 use crate::watch::HeartbeatWatch;
 
@@ -123,6 +124,8 @@ pub struct Supervisor<'a> {
     last_data_at: Instant,
     done_at: Option<Instant>,
     progress: Option<Instant>,
+    /// alignment.csv, truth.csv, health.csv (with an output folder).
+    traces: Option<Traces>,
 }
 
 impl<'a> Supervisor<'a> {
@@ -182,6 +185,7 @@ impl<'a> Supervisor<'a> {
             last_data_at: now,
             done_at: None,
             progress: std::io::stderr().is_terminal().then_some(now),
+            traces: Traces::new(plan.output_dir.as_deref()),
         }
     }
 
@@ -212,6 +216,9 @@ impl<'a> Supervisor<'a> {
         }
         while let Some(t) = ports.truth.receive()? {
             self.truth.on_truth(t);
+            if let Some(tr) = self.traces.as_mut() {
+                tr.on_truth(&t);
+            }
         }
         if let Some(s) = self.navigation.start {
             self.truth.locate_start(s);
@@ -338,6 +345,9 @@ impl<'a> Supervisor<'a> {
     /// positions, and the commands in force published again.
     pub fn apply(&mut self, s: &Snapshot, ports: &Ports) {
         self.sequencer = Sequencer::resume(self.plan.mode_plan.clone(), &s.sequencer);
+        if let Some(t) = self.traces.as_mut() {
+            t.resumed();
+        }
         self.alignment.last_checkpoint = s.last_checkpoint.as_ref().and_then(Pod::get);
         self.alignment.navigate_report = s.navigate_report.as_ref().and_then(Pod::get);
         self.alignment.done = s.alignment_done;
@@ -421,6 +431,9 @@ impl<'a> Supervisor<'a> {
         self.accounting.reflect(r.header.imu_seq);
         if let Err(e) = self.writer.push(alignment_row(&r, self.plan.site)) {
             self.write_error = Some(e.to_string());
+        }
+        if let Some(t) = self.traces.as_mut() {
+            t.on_alignment(&r);
         }
         let cut = r.header.flags & HEADER_CUT != 0;
         if r.flags & ALIGN_CHECKPOINT == 0 {
@@ -551,6 +564,16 @@ impl<'a> Supervisor<'a> {
     }
 
     fn on_health(&mut self, hs: HealthStatus) {
+        if let Some(t) = self.traces.as_mut() {
+            let beats: Vec<&Heartbeat> = self
+                .children
+                .iter()
+                .filter_map(|c| self.watch.last(&c.plan.name))
+                .collect();
+            let dropped = beats.iter().map(|b| b.dropped).sum();
+            let lost = beats.iter().map(|b| b.lost_hop + b.lost_excluded).sum();
+            t.on_health(&hs, dropped, lost);
+        }
         let reactions = self
             .health
             .on_status(&hs, self.navigation.done, self.fault.is_some());
@@ -714,6 +737,9 @@ impl<'a> Supervisor<'a> {
         let _ = ins_runtime::cleanup::cleanup_dead_nodes(self.domain);
         if let Err(e) = self.writer.finish() {
             self.write_error = Some(e.to_string());
+        }
+        if let Some(t) = self.traces.as_mut() {
+            t.finish();
         }
     }
 

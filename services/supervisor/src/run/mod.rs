@@ -76,6 +76,8 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     let mark =
         |what: &str| tracing::debug!(elapsed_ms = t0.elapsed().as_secs_f64() * 1e3, "{what}");
     let domain = open_domain(plan)?;
+    // So that the run can be watched: `ins status --domain NAME`, `ins echo`, `ins hz`.
+    eprintln!("ins: domain {domain}");
     mark("domain");
     let ports = Ports::open(plan, &domain)?;
     let aligning = opts.initial_attitude.is_none();
