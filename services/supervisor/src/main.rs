@@ -65,6 +65,12 @@ enum Command {
     Hz(introspect::HzArgs),
     /// The mode, the stages, heartbeat ages, drops and losses of a running system.
     Status(introspect::StatusArgs),
+    /// Write DIR/report.html (one self-contained page with the plots of the run in DIR:
+    /// alignment, position and velocity errors, track, health) and the plots as PNG files.
+    Report {
+        /// The --out folder of a run.
+        dir: PathBuf,
+    },
     /// One hop of the bench's bare chain (internal).
     #[command(hide = true)]
     BenchHop(commands::bench::HopArgs),
@@ -130,6 +136,7 @@ fn main() -> ExitCode {
             Ok(())
         }
         Command::Run(args) => commands::run::run(args),
+        Command::Report { dir } => commands::report::report(&dir),
         Command::Topics(args) => introspect::topics(args),
         Command::Echo(args) => introspect::echo(args),
         Command::Hz(args) => introspect::hz(args),

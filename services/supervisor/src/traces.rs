@@ -47,13 +47,18 @@ impl Trace {
         }
     }
 
-    /// Whether a row at sample time `t_ns` falls on the grid (the first at or after each
-    /// multiple of the row spacing, like the solution's rows).
+    /// Whether a row at sample time `t_ns` is due: the grid of the solution's rows (the first
+    /// sample, then the first at or after each row spacing from it), so that the truth's rows
+    /// fall on the very samples of the solution's.
     fn due(&mut self, t_ns: i64) -> bool {
         if self.next_ns.is_some_and(|n| t_ns < n) {
             return false;
         }
-        self.next_ns = Some((t_ns.div_euclid(ROW_SPACING_NS) + 1) * ROW_SPACING_NS);
+        let mut next = self.next_ns.unwrap_or(t_ns);
+        while next <= t_ns {
+            next += ROW_SPACING_NS;
+        }
+        self.next_ns = Some(next);
         true
     }
 
@@ -208,7 +213,7 @@ mod tests {
     fn rows_fall_on_the_grid_of_sample_time() {
         let dir = tempfile::tempdir().unwrap();
         let mut t = Traces::new(Some(dir.path())).unwrap();
-        // 100 Hz for 0.35 s: rows at 0.01 (first), 0.10, 0.20, 0.30.
+        // 100 Hz for 0.35 s: rows at the first sample, then every 0.1 s from it.
         for k in 1..=35i64 {
             let mut r = AlignmentState::default();
             r.header.sensor_time_ns = k * 10_000_000;
@@ -224,7 +229,7 @@ mod tests {
             .iter()
             .map(|l| l.split(',').next().unwrap())
             .collect();
-        assert_eq!(times, ["0.010000", "0.100000", "0.200000", "0.300000"]);
+        assert_eq!(times, ["0.010000", "0.110000", "0.210000", "0.310000"]);
         assert!(lines[1].contains(",fine_leveling,"));
         assert!(!dir.path().join("truth.csv").exists());
     }

@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod calibrate;
 pub mod procs;
+pub mod report;
 pub mod run;
 pub mod soak;
 

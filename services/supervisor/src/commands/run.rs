@@ -93,6 +93,9 @@ pub struct RunArgs {
     /// Write DIR/solution.csv and DIR/summary.json.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Also write DIR/report.html and the plots as PNG files at the end (needs --out).
+    #[arg(long, requires = "out")]
+    pub report: bool,
     /// Run in this domain (default: the launch file's `runtime.domain`, `auto`: one per run),
     /// to watch it with `ins status --domain NAME` and the other introspection commands.
     #[arg(long, value_name = "NAME", conflicts_with = "resume")]
@@ -280,7 +283,17 @@ pub fn run(args: RunArgs) -> Result<(), crate::Failure> {
         }),
         resume: None,
     };
-    start(&plan, &opts)
+    let result = start(&plan, &opts);
+    if args.report
+        && let Some(dir) = &plan.output_dir
+        && dir.join("solution.csv").is_file()
+    {
+        // Also after a failed run: the plots show what happened until then.
+        if let Err(e) = super::report::report(dir) {
+            eprintln!("ins: error: {}", e.message);
+        }
+    }
+    result
 }
 
 /// Runs `ins run --resume DIR`: the plan and options stored in `DIR/state/`, from its last
