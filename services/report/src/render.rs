@@ -86,7 +86,11 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, f: &Figure) -> DrawRe
 fn ranges(p: &Panel) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
     let pts = p.series.iter().flat_map(|s| s.points.iter());
     let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for (x, y) in pts.filter(|(x, y)| x.is_finite() && y.is_finite()) {
+    let pts: Vec<&(f64, f64)> = pts.collect();
+    for (x, y) in pts
+        .into_iter()
+        .filter(|(x, y)| x.is_finite() && y.is_finite())
+    {
         x0 = x0.min(*x);
         x1 = x1.max(*x);
         y0 = y0.min(*y);
@@ -101,6 +105,24 @@ fn ranges(p: &Panel) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
             (a, b)
         }
     };
+    if !p.spans.is_empty() {
+        // Phase-by-phase plots: the first samples of a coarse phase are far off; the range
+        // follows the bulk of the lines and envelopes (2 % to 98 %), what lies beyond is
+        // clamped to the border.
+        let mut ys: Vec<f64> = p
+            .series
+            .iter()
+            .flat_map(|s| s.points.iter().map(|q| q.1))
+            .filter(|y| y.is_finite())
+            .collect();
+        ys.sort_by(f64::total_cmp);
+        if ys.len() >= 20 {
+            let at = |q: f64| ys[((ys.len() - 1) as f64 * q).round() as usize];
+            let (lo, hi) = (at(0.02), at(0.98));
+            let pad = (hi - lo).max(1e-9) * 0.15;
+            (y0, y1) = (y0.max(lo - pad), y1.min(hi + pad));
+        }
+    }
     let (x0, x1) = widen(x0, x1);
     let (y0, y1) = widen(y0, y1);
     let (mut x0, mut x1, mut y0, mut y1) = (x0, x1, y0 - 0.05 * (y1 - y0), y1 + 0.05 * (y1 - y0));
