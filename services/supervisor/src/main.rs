@@ -11,6 +11,7 @@ mod janitor;
 mod launch;
 mod output;
 mod process;
+mod progress;
 mod reactions;
 mod run;
 mod sequencer;

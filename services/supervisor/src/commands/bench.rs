@@ -290,11 +290,18 @@ pub fn hop(a: HopArgs) -> Result<(), crate::Failure> {
     run().map_err(|e| crate::Failure::from(e.to_string()))
 }
 
+/// Measurement steps of `ins bench`, for its progress bar.
+const BENCH_STEPS: u64 = 4;
+
 /// Runs `ins bench`.
 pub fn bench(args: BenchArgs) -> Result<(), crate::Failure> {
     let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
+    let bar = crate::progress::Progress::new(Some(BENCH_STEPS), "steps");
     let progress = |m: &str| {
-        if !args.json {
+        if bar.shown() {
+            bar.inc();
+            bar.message(m);
+        } else if !args.json {
             eprintln!("ins bench: {m}");
         }
     };

@@ -186,7 +186,6 @@ fn absolute(p: &Path) -> String {
 
 /// Runs `ins run`.
 pub fn run(args: RunArgs) -> Result<(), crate::Failure> {
-    ins_runtime::logging::init_logging(ins_runtime::logging::LogFormat::Human, "warn");
     if let Some(dir) = &args.resume {
         return resume(dir);
     }
@@ -332,6 +331,12 @@ fn resume(dir: &Path) -> Result<(), crate::Failure> {
 }
 
 fn start(plan: &crate::launch::LaunchPlan, opts: &RunOptions) -> Result<(), crate::Failure> {
+    // The launch file's `log_format` for the supervisor too; lines keep a progress bar whole.
+    ins_runtime::logging::init_logging_to(
+        plan.runtime.log_format,
+        "warn",
+        crate::progress::LogWriter,
+    );
     if let Some(dir) = &plan.output_dir {
         prepare_output(dir).map_err(|e| e.to_string())?;
     }

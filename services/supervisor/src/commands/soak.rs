@@ -296,6 +296,10 @@ pub fn soak(args: SoakArgs) -> Result<(), crate::Failure> {
         .into());
     }
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(args.seed);
+    let mut bar = crate::progress::Progress::new(
+        args.duration.is_none().then_some(u64::from(args.runs)),
+        "runs",
+    );
     let started = Instant::now();
     let mut results = Vec::new();
     let mut i = 0u32;
@@ -331,10 +335,17 @@ pub fn soak(args: SoakArgs) -> Result<(), crate::Failure> {
             r.wall_s
         );
         if terminal || !identical {
-            eprintln!("{line}");
+            crate::say!("{line}");
         }
+        bar.inc();
+        bar.message(if identical {
+            "last run identical"
+        } else {
+            "last run DIFFERENT"
+        });
         results.push(r);
     }
+    bar.finish();
     let restarts: u64 = results
         .iter()
         .filter_map(|r| r.summary["stages"].as_object())

@@ -124,6 +124,10 @@ pub struct Supervisor<'a> {
     last_data_at: Instant,
     done_at: Option<Instant>,
     progress: Option<Instant>,
+    /// The progress bar on a terminal.
+    bar: crate::progress::Progress,
+    /// The last sample taken (alignment report or solution).
+    last_seq: u64,
     /// alignment.csv, truth.csv, health.csv (with an output folder).
     traces: Option<Traces>,
 }
@@ -185,6 +189,8 @@ impl<'a> Supervisor<'a> {
             last_data_at: now,
             done_at: None,
             progress: std::io::stderr().is_terminal().then_some(now),
+            bar: crate::progress::Progress::new(expected_samples(plan), "samples"),
+            last_seq: 0,
             traces: Traces::new(plan.output_dir.as_deref()),
         }
     }
@@ -414,6 +420,7 @@ impl<'a> Supervisor<'a> {
             return false;
         }
         self.alignment.last_seq = Some(r.header.imu_seq);
+        self.last_seq = self.last_seq.max(r.header.imu_seq);
         if r.header.is_end_of_stream() {
             self.accounting.end_of_stream(r.header.imu_seq);
             self.alignment.done = true;
@@ -466,7 +473,7 @@ impl<'a> Supervisor<'a> {
         self.alignment.answers.insert(r.header.imu_seq, answer);
         self.last_command = Some(answer);
         if let Some(t) = d.transition {
-            eprintln!(
+            crate::say!(
                 "ins: t={:.1} s  {} -> {}: {}",
                 t.t_s,
                 t.from.name(),
@@ -489,6 +496,7 @@ impl<'a> Supervisor<'a> {
             return false;
         }
         self.accounting.reflect(n.header.imu_seq);
+        self.last_seq = self.last_seq.max(n.header.imu_seq + 1);
         self.navigation.first.get_or_insert(n);
         if let Err(e) = self.writer.push(nav_row(&n)) {
             self.write_error = Some(e.to_string());
@@ -507,7 +515,7 @@ impl<'a> Supervisor<'a> {
         for c in self.children.iter() {
             let Some(pid) = c.pid() else { continue };
             if let Some(silent) = self.watch.silent_for(&c.plan.name, pid, now) {
-                eprintln!(
+                crate::say!(
                     "ins: stage {} sent no heartbeat for {} ms; killing it",
                     c.plan.name,
                     silent.as_millis()
@@ -515,7 +523,7 @@ impl<'a> Supervisor<'a> {
                 c.signal(libc::SIGKILL);
             } else if let Some(hb) = self.watch.last(&c.plan.name).filter(|h| h.pid == pid) {
                 if hb.unresponsive_ms > stale_ms {
-                    eprintln!(
+                    crate::say!(
                         "ins: stage {} made no progress for {} ms (not waiting on a consumer); \
                          killing it",
                         c.plan.name, hb.unresponsive_ms
@@ -528,7 +536,7 @@ impl<'a> Supervisor<'a> {
                     .entry(c.plan.name.clone())
                     .or_default();
                 if blocked && !*reported {
-                    eprintln!(
+                    crate::say!(
                         "ins: stage {} waits {} ms on {} (back-pressure, not a fault of it)",
                         c.plan.name,
                         hb.blocked_ms,
@@ -590,7 +598,7 @@ impl<'a> Supervisor<'a> {
                     if let Some(c) = self.children.get(id.name())
                         && c.pid() == Some(pid)
                     {
-                        eprintln!(
+                        crate::say!(
                             "ins: stage {} is stale (no heartbeat); killing it",
                             id.name()
                         );
@@ -621,12 +629,12 @@ impl<'a> Supervisor<'a> {
                         self.clean_up();
                     }
                     match restart_in {
-                        Some(d) => eprintln!(
+                        Some(d) => crate::say!(
                             "ins: stage {name} ended ({status}); restarting in {} ms",
                             d.as_millis()
                         ),
                         None if !success => {
-                            eprintln!("ins: stage {name} ended ({status})");
+                            crate::say!("ins: stage {name} ended ({status})");
                             if name != "driver" && self.fault.is_none() && !run_ending {
                                 self.fault = Some(format!(
                                     "stage {name} failed ({status}) and is not restarted"
@@ -645,30 +653,16 @@ impl<'a> Supervisor<'a> {
         let Some(last) = self.progress else {
             return;
         };
-        if last.elapsed() < PROGRESS_PERIOD {
+        if last.elapsed() < PROGRESS_PERIOD / 5 {
             return;
         }
         self.progress = Some(Instant::now());
-        let t = self
-            .navigation
-            .last
-            .map(|n| n.header.sensor_time_ns)
-            .or(self
-                .alignment
-                .last_checkpoint
-                .map(|r| r.header.sensor_time_ns))
-            .unwrap_or(0) as f64
-            * 1e-9;
-        eprint!(
-            "\rins: sample time {:8.1} s  mode {:<16} wall {:6.1} s ",
-            t,
-            if self.navigation.start.is_some() {
-                "navigate"
-            } else {
-                self.sequencer.mode().name()
-            },
-            self.started.elapsed().as_secs_f64()
-        );
+        self.bar.set(self.last_seq);
+        self.bar.message(if self.navigation.start.is_some() {
+            "navigate"
+        } else {
+            self.sequencer.mode().name()
+        });
     }
 
     /// Whether the run is over: the data has ended and the stages have exited, a fault, or a
@@ -724,9 +718,7 @@ impl<'a> Supervisor<'a> {
     /// After the loop: ends the progress line, stops and reaps the stages, takes their last
     /// heartbeats (final counters), cleans up and flushes the solution.
     pub fn stop(&mut self, ports: &Ports) {
-        if self.progress.is_some() {
-            eprintln!();
-        }
+        self.bar.finish();
         self.children.shutdown(Duration::from_secs(3));
         while let Ok(Some(hb)) = ports.heartbeats.receive() {
             self.watch.on_beat(hb, Instant::now());
@@ -806,7 +798,7 @@ impl<'a> Supervisor<'a> {
             match self.keeper.restore_file(&name, limit) {
                 Ok(Some(path)) => extra.extend(["--restore".into(), path.display().to_string()]),
                 Ok(None) => {}
-                Err(e) => eprintln!(
+                Err(e) => crate::say!(
                     "ins: stage {name}: cannot hand on its checkpoint ({e}); it starts afresh"
                 ),
             }
@@ -818,7 +810,7 @@ impl<'a> Supervisor<'a> {
             };
             if let Some(ev) = c.restart(&extra) {
                 if let ChildEvent::Restarted { pid, .. } = ev {
-                    eprintln!("ins: stage {name} restarted (pid {pid})");
+                    crate::say!("ins: stage {name} restarted (pid {pid})");
                     self.successors.insert(name.clone(), (pid, Instant::now()));
                 }
                 // A restarted attitude or navigation stage needs the Navigate command even if
@@ -851,6 +843,19 @@ impl<'a> Supervisor<'a> {
         c.lost_hop += hb.lost_hop;
         c.lost_excluded += hb.lost_excluded;
         c.dropped += hb.dropped;
+    }
+}
+
+/// Samples a run will read, when known in advance (a simulation); a replay's bar counts
+/// without an end.
+fn expected_samples(plan: &LaunchPlan) -> Option<u64> {
+    match &plan.source {
+        crate::launch::SourcePlan::Sim {
+            duration_s,
+            rate_hz,
+            ..
+        } => Some((duration_s * rate_hz).round().max(1.0) as u64),
+        _ => None,
     }
 }
 
