@@ -526,7 +526,8 @@ impl<'a> Supervisor<'a> {
                     crate::say!(
                         "ins: stage {} made no progress for {} ms (not waiting on a consumer); \
                          killing it",
-                        c.plan.name, hb.unresponsive_ms
+                        c.plan.name,
+                        hb.unresponsive_ms
                     );
                     c.signal(libc::SIGKILL);
                 }
