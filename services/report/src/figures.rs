@@ -208,7 +208,7 @@ pub fn alignment_figure(run: &RunData) -> Figure {
                 });
             }
         }
-        let mut p = panel(&format!("{name}"), "sample time [s]", &y_label, lines);
+        let mut p = panel(name, "sample time [s]", &y_label, lines);
         p.spans = spans.clone();
         panels.push(p);
     }
@@ -238,12 +238,15 @@ fn navigated(s: &Track) -> Vec<usize> {
     }
 }
 
+/// The points of one line.
+type Line = Vec<(f64, f64)>;
+
 /// Position and velocity error against the truth, or drift from the start.
 pub fn navigation_figure(run: &RunData) -> Figure {
     let s = &run.solution;
     let idx = navigated(s);
     let axes = ["east", "north", "up"];
-    let (pos, vel, note): (Vec<Vec<(f64, f64)>>, Vec<Vec<(f64, f64)>>, &str) = match &run.truth {
+    let (pos, vel, note): (Vec<Line>, Vec<Line>, &str) = match &run.truth {
         Some(tr) => {
             let t: Vec<f64> = idx.iter().map(|&i| s.t[i]).collect();
             let m = matched(&t, tr);

@@ -181,9 +181,10 @@ mod tests {
             b.header.publish_mono_ns = 1_000_000_000;
             heard.beats.insert(name.into(), (b, 1_000_000_000));
         }
-        let mut m = ModeCommand::default();
-        m.mode = Mode::Gyrocompassing as u32;
-        heard.mode = Some(m);
+        heard.mode = Some(ModeCommand {
+            mode: Mode::Gyrocompassing as u32,
+            ..Default::default()
+        });
         let v = compose(&heard, "x", 1_250_000_000);
         assert_eq!(v["mode"], "gyrocompassing");
         assert_eq!(v["dropped"], 2);
