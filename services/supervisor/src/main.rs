@@ -6,11 +6,13 @@ mod checkpoints;
 mod commander;
 mod commands;
 mod inprocess;
+mod introspect;
 mod janitor;
 mod launch;
 mod notify;
 mod output;
 mod process;
+mod progress;
 mod reactions;
 mod realtime;
 mod recovery_time;
@@ -18,6 +20,7 @@ mod recording;
 mod run;
 mod sequencer;
 mod summary;
+mod traces;
 mod truth;
 mod watch;
 
@@ -62,6 +65,21 @@ enum Command {
     /// composition's), latency at 200 Hz against a bare iceoryx2 chain, CPU at 200 Hz, and
     /// the cost of longer data.
     Bench(commands::bench::BenchArgs),
+    /// List the services of a running system: payload types, publishers, subscribers.
+    Topics(introspect::TopicsArgs),
+    /// Print the samples of a topic of a running system, decoded (e.g. `ins echo
+    /// navigation/solution --count 5 --json`).
+    Echo(introspect::EchoArgs),
+    /// A line a second about a topic of a running system: rate_hz, jitter, gaps.
+    Hz(introspect::HzArgs),
+    /// The mode, the stages, heartbeat ages, drops and losses of a running system.
+    Status(introspect::StatusArgs),
+    /// Write DIR/report.html (one self-contained page with the plots of the run in DIR:
+    /// alignment, position and velocity errors, track, health) and the plots as PNG files.
+    Report {
+        /// The --out folder of a run.
+        dir: PathBuf,
+    },
     /// One hop of the bench's bare chain (internal).
     #[command(hide = true)]
     BenchHop(commands::bench::HopArgs),
@@ -108,11 +126,18 @@ pub const EXIT_LOST: u8 = 3;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    // `ins doctor` reports what dead runs left instead of removing it.
-    if !matches!(
+    // The introspection tools never clean up anything: they only look; `ins doctor` reports
+    // what dead runs left instead of removing it.
+    let looks_only = matches!(
         cli.command,
-        Command::Clean { .. } | Command::BenchHop(_) | Command::Doctor(_)
-    ) {
+        Command::Topics(_) | Command::Echo(_) | Command::Hz(_) | Command::Status(_)
+    );
+    if !looks_only
+        && !matches!(
+            cli.command,
+            Command::Clean { .. } | Command::BenchHop(_) | Command::Doctor(_)
+        )
+    {
         // What killed runs left behind goes with the next command (a domain idle for 2 s
         // without a live process: one just being created is left alone).
         for (domain, files) in
@@ -132,6 +157,11 @@ fn main() -> ExitCode {
         Command::Run(args) => commands::run::run(args),
         Command::Doctor(args) => commands::doctor::doctor(args),
         Command::Replay(args) => commands::replay::replay(args),
+        Command::Report { dir } => commands::report::report(&dir),
+        Command::Topics(args) => introspect::topics(args),
+        Command::Echo(args) => introspect::echo(args),
+        Command::Hz(args) => introspect::hz(args),
+        Command::Status(args) => introspect::status(args),
         Command::Check { launch, set } => {
             commands::run::check(&launch, &set).map_err(Failure::from)
         }

@@ -5,6 +5,7 @@ pub mod calibrate;
 pub mod doctor;
 pub mod procs;
 pub mod replay;
+pub mod report;
 pub mod run;
 pub mod soak;
 

@@ -94,6 +94,13 @@ pub struct RunArgs {
     /// Write DIR/solution.csv and DIR/summary.json.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Also write DIR/report.html and the plots as PNG files at the end (needs --out).
+    #[arg(long, requires = "out")]
+    pub report: bool,
+    /// Run in this domain (default: the launch file's `runtime.domain`, `auto`: one per run),
+    /// to watch it with `ins status --domain NAME` and the other introspection commands.
+    #[arg(long, value_name = "NAME", conflicts_with = "resume")]
+    pub domain: Option<String>,
     /// Override any launch-file value, e.g. --set source.duration_s=300.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
@@ -184,7 +191,6 @@ fn absolute(p: &Path) -> String {
 
 /// Runs `ins run`.
 pub fn run(args: RunArgs) -> Result<(), crate::Failure> {
-    ins_runtime::logging::init_logging(ins_runtime::logging::LogFormat::Human, "warn");
     if let Some(dir) = &args.resume {
         return resume(dir);
     }
@@ -253,6 +259,9 @@ pub fn run(args: RunArgs) -> Result<(), crate::Failure> {
     if let Some(r) = &args.record {
         set.push(format!("output.record={}", absolute(r)));
     }
+    if let Some(d) = &args.domain {
+        set.push(format!("runtime.domain={}", toml::Value::String(d.clone())));
+    }
     set.extend(args.set.iter().cloned());
     let initial_attitude = args
         .initial_attitude
@@ -281,7 +290,17 @@ pub fn run(args: RunArgs) -> Result<(), crate::Failure> {
         }),
         resume: None,
     };
-    start(&plan, &opts)
+    let result = start(&plan, &opts);
+    if args.report
+        && let Some(dir) = &plan.output_dir
+        && dir.join("solution.csv").is_file()
+    {
+        // Also after a failed run: the plots show what happened until then.
+        if let Err(e) = super::report::report(dir) {
+            eprintln!("ins: error: {}", e.message);
+        }
+    }
+    result
 }
 
 /// Runs `ins run --resume DIR`: the plan and options stored in `DIR/state/`, from its last
@@ -321,6 +340,12 @@ fn resume(dir: &Path) -> Result<(), crate::Failure> {
 
 /// Runs a checked plan (the pipeline, or in this process) and maps the outcome to a failure.
 pub fn start(plan: &crate::launch::LaunchPlan, opts: &RunOptions) -> Result<(), crate::Failure> {
+    // The launch file's `log_format` for the supervisor too; lines keep a progress bar whole.
+    ins_runtime::logging::init_logging_to(
+        plan.runtime.log_format,
+        "warn",
+        crate::progress::LogWriter,
+    );
     if let Some(dir) = &plan.output_dir {
         prepare_output(dir).map_err(|e| e.to_string())?;
     }

@@ -25,6 +25,7 @@ use crate::reactions::{HealthReactions, Reaction};
 use crate::recovery_time::RecoveryTimer;
 use crate::sequencer::Sequencer;
 use crate::summary::{RunRecord, StageRecord};
+use crate::traces::Traces;
 use crate::truth::TruthKeeper;
 use crate::watch::HeartbeatWatch;
 
@@ -131,6 +132,12 @@ pub struct Supervisor<'a> {
     notifier: Notifier,
     /// The derived channels of `ins run --record`.
     pub tap: Option<crate::recording::Tap>,
+    /// The progress bar on a terminal.
+    bar: crate::progress::Progress,
+    /// The last sample taken (alignment report or solution).
+    last_seq: u64,
+    /// alignment.csv, truth.csv, health.csv (with an output folder).
+    traces: Option<Traces>,
 }
 
 impl<'a> Supervisor<'a> {
@@ -193,6 +200,9 @@ impl<'a> Supervisor<'a> {
             progress: std::io::stderr().is_terminal().then_some(now),
             notifier: Notifier::from_env(Duration::from_millis(plan.runtime.stale_after_ms)),
             tap: None,
+            bar: crate::progress::Progress::new(expected_samples(plan), "samples"),
+            last_seq: 0,
+            traces: Traces::new(plan.output_dir.as_deref()),
         }
     }
 
@@ -223,6 +233,9 @@ impl<'a> Supervisor<'a> {
         }
         while let Some(t) = ports.truth.receive()? {
             self.truth.on_truth(t);
+            if let Some(tr) = self.traces.as_mut() {
+                tr.on_truth(&t);
+            }
         }
         if let Some(s) = self.navigation.start {
             self.truth.locate_start(s);
@@ -350,6 +363,9 @@ impl<'a> Supervisor<'a> {
     /// positions, and the commands in force published again.
     pub fn apply(&mut self, s: &Snapshot, ports: &Ports) {
         self.sequencer = Sequencer::resume(self.plan.mode_plan.clone(), &s.sequencer);
+        if let Some(t) = self.traces.as_mut() {
+            t.resumed();
+        }
         self.alignment.last_checkpoint = s.last_checkpoint.as_ref().and_then(Pod::get);
         self.alignment.navigate_report = s.navigate_report.as_ref().and_then(Pod::get);
         self.alignment.done = s.alignment_done;
@@ -416,6 +432,7 @@ impl<'a> Supervisor<'a> {
             return false;
         }
         self.alignment.last_seq = Some(r.header.imu_seq);
+        self.last_seq = self.last_seq.max(r.header.imu_seq);
         if r.header.is_end_of_stream() {
             self.accounting.end_of_stream(r.header.imu_seq);
             self.alignment.done = true;
@@ -437,6 +454,9 @@ impl<'a> Supervisor<'a> {
         }
         if let Some(t) = self.tap.as_mut() {
             t.alignment(&r, self.writer.rows() > rows);
+        }
+        if let Some(t) = self.traces.as_mut() {
+            t.on_alignment(&r);
         }
         let cut = r.header.flags & HEADER_CUT != 0;
         if r.flags & ALIGN_CHECKPOINT == 0 {
@@ -470,7 +490,7 @@ impl<'a> Supervisor<'a> {
         self.last_command = Some(answer);
         if let Some(t) = d.transition {
             self.notifier.on_mode(t.to.name());
-            eprintln!(
+            crate::say!(
                 "ins: t={:.1} s  {} -> {}: {}",
                 t.t_s,
                 t.from.name(),
@@ -494,10 +514,11 @@ impl<'a> Supervisor<'a> {
         }
         self.accounting.reflect(n.header.imu_seq);
         for (stage, ms) in self.recovery.solution(n.header.imu_seq, Instant::now()) {
-            eprintln!(
+            crate::say!(
                 "ins: stage {stage} recovered: the first new solution came {ms:.1} ms after its end was seen"
             );
         }
+        self.last_seq = self.last_seq.max(n.header.imu_seq + 1);
         self.navigation.first.get_or_insert(n);
         let rows = self.writer.rows();
         if let Err(e) = self.writer.push(nav_row(&n)) {
@@ -520,7 +541,7 @@ impl<'a> Supervisor<'a> {
         for c in self.children.iter() {
             let Some(pid) = c.pid() else { continue };
             if let Some(silent) = self.watch.silent_for(&c.plan.name, pid, now) {
-                eprintln!(
+                crate::say!(
                     "ins: stage {} sent no heartbeat for {} ms; killing it",
                     c.plan.name,
                     silent.as_millis()
@@ -528,10 +549,11 @@ impl<'a> Supervisor<'a> {
                 c.signal(libc::SIGKILL);
             } else if let Some(hb) = self.watch.last(&c.plan.name).filter(|h| h.pid == pid) {
                 if hb.unresponsive_ms > stale_ms {
-                    eprintln!(
+                    crate::say!(
                         "ins: stage {} made no progress for {} ms (not waiting on a consumer); \
                          killing it",
-                        c.plan.name, hb.unresponsive_ms
+                        c.plan.name,
+                        hb.unresponsive_ms
                     );
                     c.signal(libc::SIGKILL);
                 }
@@ -541,7 +563,7 @@ impl<'a> Supervisor<'a> {
                     .entry(c.plan.name.clone())
                     .or_default();
                 if blocked && !*reported {
-                    eprintln!(
+                    crate::say!(
                         "ins: stage {} waits {} ms on {} (back-pressure, not a fault of it)",
                         c.plan.name,
                         hb.blocked_ms,
@@ -581,6 +603,16 @@ impl<'a> Supervisor<'a> {
         if let Some(t) = &self.tap {
             t.health(&hs);
         }
+        if let Some(t) = self.traces.as_mut() {
+            let beats: Vec<&Heartbeat> = self
+                .children
+                .iter()
+                .filter_map(|c| self.watch.last(&c.plan.name))
+                .collect();
+            let dropped = beats.iter().map(|b| b.dropped).sum();
+            let lost = beats.iter().map(|b| b.lost_hop + b.lost_excluded).sum();
+            t.on_health(&hs, dropped, lost);
+        }
         let reactions = self
             .health
             .on_status(&hs, self.navigation.done, self.fault.is_some());
@@ -597,7 +629,7 @@ impl<'a> Supervisor<'a> {
                     if let Some(c) = self.children.get(id.name())
                         && c.pid() == Some(pid)
                     {
-                        eprintln!(
+                        crate::say!(
                             "ins: stage {} is stale (no heartbeat); killing it",
                             id.name()
                         );
@@ -632,12 +664,12 @@ impl<'a> Supervisor<'a> {
                         self.clean_up();
                     }
                     match restart_in {
-                        Some(d) => eprintln!(
+                        Some(d) => crate::say!(
                             "ins: stage {name} ended ({status}); restarting in {} ms",
                             d.as_millis()
                         ),
                         None if !success => {
-                            eprintln!("ins: stage {name} ended ({status})");
+                            crate::say!("ins: stage {name} ended ({status})");
                             if name != "driver" && self.fault.is_none() && !run_ending {
                                 self.fault = Some(format!(
                                     "stage {name} failed ({status}) and is not restarted"
@@ -689,26 +721,12 @@ impl<'a> Supervisor<'a> {
         let Some(last) = self.progress else {
             return;
         };
-        if last.elapsed() < PROGRESS_PERIOD {
+        if last.elapsed() < PROGRESS_PERIOD / 5 {
             return;
         }
         self.progress = Some(Instant::now());
-        let t = self
-            .navigation
-            .last
-            .map(|n| n.header.sensor_time_ns)
-            .or(self
-                .alignment
-                .last_checkpoint
-                .map(|r| r.header.sensor_time_ns))
-            .unwrap_or(0) as f64
-            * 1e-9;
-        eprint!(
-            "\rins: sample time {:8.1} s  mode {:<16} wall {:6.1} s ",
-            t,
-            self.mode_name(),
-            self.started.elapsed().as_secs_f64()
-        );
+        self.bar.set(self.last_seq);
+        self.bar.message(self.mode_name());
     }
 
     /// Whether the run is over: the data has ended and the stages have exited, a fault, or a
@@ -767,9 +785,7 @@ impl<'a> Supervisor<'a> {
         // The last mode (a fault found at the end) before STOPPING=1.
         self.notify();
         self.notifier.stopping();
-        if self.progress.is_some() {
-            eprintln!();
-        }
+        self.bar.finish();
         self.children.shutdown(Duration::from_secs(3));
         while let Ok(Some(hb)) = ports.heartbeats.receive() {
             self.watch.on_beat(hb, Instant::now());
@@ -784,6 +800,9 @@ impl<'a> Supervisor<'a> {
         }
         if let Some(t) = self.tap.as_mut() {
             t.finished(self.writer.rows() > rows);
+        }
+        if let Some(t) = self.traces.as_mut() {
+            t.finish();
         }
     }
 
@@ -851,7 +870,7 @@ impl<'a> Supervisor<'a> {
             match self.keeper.restore_file(&name, limit) {
                 Ok(Some(path)) => extra.extend(["--restore".into(), path.display().to_string()]),
                 Ok(None) => {}
-                Err(e) => eprintln!(
+                Err(e) => crate::say!(
                     "ins: stage {name}: cannot hand on its checkpoint ({e}); it starts afresh"
                 ),
             }
@@ -863,7 +882,7 @@ impl<'a> Supervisor<'a> {
             };
             if let Some(ev) = c.restart(&extra) {
                 if let ChildEvent::Restarted { pid, .. } = ev {
-                    eprintln!("ins: stage {name} restarted (pid {pid})");
+                    crate::say!("ins: stage {name} restarted (pid {pid})");
                     self.successors.insert(name.clone(), (pid, Instant::now()));
                 }
                 // A restarted attitude or navigation stage needs the Navigate command even if
@@ -896,6 +915,19 @@ impl<'a> Supervisor<'a> {
         c.lost_hop += hb.lost_hop;
         c.lost_excluded += hb.lost_excluded;
         c.dropped += hb.dropped;
+    }
+}
+
+/// Samples a run will read, when known in advance (a simulation); a replay's bar counts
+/// without an end.
+fn expected_samples(plan: &LaunchPlan) -> Option<u64> {
+    match &plan.source {
+        crate::launch::SourcePlan::Sim {
+            duration_s,
+            rate_hz,
+            ..
+        } => Some((duration_s * rate_hz).round().max(1.0) as u64),
+        _ => None,
     }
 }
 
