@@ -6,6 +6,8 @@
 //!   with a stop or skip-and-count [`ErrorPolicy`] and a [`ReplayReport`].
 //! - [`error`]: [`ReplayError`] with `file:line: problem` messages and exit statuses.
 //! - [`baro`]: the height aiding CSV reader.
+//! - [`xsens`]: live input from an Xsens MTi (MTData2 frames: framing, resynchronization,
+//!   DeltaQ/DeltaV, sensor time and gaps, mounting) and an encoder of such frames for tests.
 //!
 //! No IPC and no process: the driver (`ins-driver`) publishes what these readers yield, and
 //! the calibration and alignment libraries read recordings with them directly.
@@ -32,6 +34,7 @@ pub mod baro;
 pub mod error;
 pub mod record;
 pub mod replay;
+pub mod xsens;
 
 pub use error::{ErrorKind, ErrorPolicy, ReplayError, ReplayReport};
 pub use record::{ImuCsvWriter, ImuRecord, status};
