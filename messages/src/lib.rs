@@ -93,6 +93,10 @@ pub const HEADER_STREAM_ERROR: u32 = 2;
 /// derives and publishes its checkpoint after processing such a sample, so the checkpoints of
 /// all stages fall on the same samples (README "Recovery").
 pub const HEADER_CUT: u32 = 4;
+/// Header flag (attitude samples): samples were missing before this one and the attitude
+/// stage bridged the gap, integrating the sample's own rate over the missing time as well
+/// (`dt` covers the gap and the sample).
+pub const HEADER_GAP_BRIDGED: u32 = 8;
 
 wire_type! {
     /// The header every sample carries.
@@ -292,6 +296,9 @@ pub const NAV_HEIGHT_AIDED: u32 = 2;
 pub const NAV_INPUT_DEGRADED: u32 = 4;
 /// Navigation flag: the state was restored from a previous instance after a restart.
 pub const NAV_RESTORED: u32 = 8;
+/// Navigation flag: samples were missing before this solution; the increments over the gap
+/// were estimated from the sample's rate ([`HEADER_GAP_BRIDGED`]).
+pub const NAV_GAP_BRIDGED: u32 = 16;
 
 /// Capacity of [`NavSolution::state`] in `f64` words.
 pub const NAV_STATE_WORDS: usize = 64;

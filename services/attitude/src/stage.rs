@@ -24,8 +24,8 @@
 use std::collections::VecDeque;
 
 use ins_messages::{
-    AttitudeSample, CorrectedImu, HEADER_CUT, HEADER_END_OF_STREAM, HEADER_STREAM_ERROR, Header,
-    IMU_INVALID, Mode, ModeCommand, NavSolution,
+    AttitudeSample, CorrectedImu, HEADER_CUT, HEADER_END_OF_STREAM, HEADER_GAP_BRIDGED,
+    HEADER_STREAM_ERROR, Header, IMU_GAP_BEFORE, IMU_INVALID, Mode, ModeCommand, NavSolution,
 };
 use ins_navmath::{
     AttitudeState, AttitudeUpdate, FrameRatePredictor, NavigationState, NavigationUpdate,
@@ -416,12 +416,13 @@ impl AttitudeStage {
                 }
                 self.begin(&s, start)?;
             }
-            let omega = match self.frame_rate(&s, start) {
+            let gap = self.gap_before(&s);
+            let omega = match self.frame_rate(&s, start, gap) {
                 Ok(omega) => omega,
                 Err(wait) => return Ok(wait),
             };
             self.imu.pop_front();
-            if let Some(a) = self.step(&s, omega) {
+            if let Some(a) = self.step(&s, omega, gap) {
                 out(&a);
             }
             if is_cut(&s.header) {
@@ -431,9 +432,29 @@ impl AttitudeStage {
         Ok(Progress::Waiting)
     }
 
-    /// ω_in^n for sample `s`: from the initial state for the first L samples, else from the
-    /// latest feedback ≤ k − L (or what to wait for).
-    fn frame_rate(&mut self, s: &CorrectedImu, start: Start) -> Result<Vector3<f64>, Progress> {
+    /// The time missing before sample `s` [s] when samples are missing (flagged
+    /// `IMU_GAP_BEFORE`, or a jump of `imu_seq`) and its interval starts more than half an
+    /// interval after the attitude's time; `None` otherwise.
+    fn gap_before(&self, s: &CorrectedImu) -> Option<f64> {
+        let att = self.att.as_ref()?;
+        let jump = self
+            .last_published
+            .is_some_and(|l| s.header.imu_seq > l + 1);
+        if s.status & IMU_GAP_BEFORE == 0 && !jump {
+            return None;
+        }
+        let gap = seconds(s.header.sensor_time_ns) - s.dt - att.time();
+        (gap > 0.5 * s.dt).then_some(gap)
+    }
+
+    /// ω_in^n for sample `s` (after `gap` seconds missing): from the initial state for the
+    /// first L samples, else from the latest feedback ≤ k − L (or what to wait for).
+    fn frame_rate(
+        &mut self,
+        s: &CorrectedImu,
+        start: Start,
+        gap: Option<f64>,
+    ) -> Result<Vector3<f64>, Progress> {
         let k = s.header.imu_seq;
         let lag = self.opts.feedback_lag as u64;
         let (src, since) = if k < start.imu_seq + lag {
@@ -457,22 +478,40 @@ impl AttitudeStage {
             let (j, nav) = &self.feedback[0];
             (nav, (k - 1).saturating_sub(*j) as usize)
         };
-        if self.last_published.is_some_and(|l| k > l + 1) {
+        if self.last_published.is_some_and(|l| k > l + 1) || gap.is_some() {
             // A gap: the recorded increments no longer line up with sample counts.
             self.predictor.clear();
         }
-        Ok(self.predictor.predict(src, since, s.dt))
+        Ok(self
+            .predictor
+            .predict(src, since, s.dt + gap.unwrap_or(0.0)))
     }
 
     /// One attitude update; `None` (counted) when the sample is invalid or the step fails.
-    fn step(&mut self, s: &CorrectedImu, omega: Vector3<f64>) -> Option<AttitudeSample> {
+    ///
+    /// After a gap of `gap` seconds the step covers the gap too: the increments over the
+    /// missing interval are estimated from the sample's own rate (Δθ/dt, Δv/dt held over the
+    /// gap), so the attitude turns and the navigation integrates gravity and the vehicle's
+    /// motion over the whole time, not as if no time had passed. The output is flagged
+    /// `HEADER_GAP_BRIDGED`.
+    fn step(
+        &mut self,
+        s: &CorrectedImu,
+        omega: Vector3<f64>,
+        gap: Option<f64>,
+    ) -> Option<AttitudeSample> {
         let k = s.header.imu_seq;
         let att = self.att.as_mut().expect("started");
+        let scale = 1.0 + gap.unwrap_or(0.0) / s.dt;
+        let dt = s.dt + gap.unwrap_or(0.0);
+        let (dtheta, dv) = match gap {
+            None => (Vector3::from(s.dtheta), Vector3::from(s.dv)),
+            Some(_) => (Vector3::from(s.dtheta) * scale, Vector3::from(s.dv) * scale),
+        };
         let result = if s.status & IMU_INVALID != 0 {
             Err("the IMU flagged the sample invalid".to_string())
         } else {
-            att.step(Vector3::from(s.dtheta), Vector3::from(s.dv), s.dt, omega)
-                .map_err(|e| e.to_string())
+            att.step(dtheta, dv, dt, omega).map_err(|e| e.to_string())
         };
         let dv_sf_n = match result {
             Ok(dv) => dv,
@@ -494,12 +533,13 @@ impl AttitudeStage {
                 imu_seq: k,
                 sensor_time_ns: s.header.sensor_time_ns,
                 origin_mono_ns: s.header.origin_mono_ns,
-                flags: s.header.flags & HEADER_CUT,
+                flags: (s.header.flags & HEADER_CUT)
+                    | if gap.is_some() { HEADER_GAP_BRIDGED } else { 0 },
                 ..Header::default()
             },
             q_bn: [q.w, q.i, q.j, q.k],
             dv_n: dv_sf_n.into(),
-            dt: s.dt,
+            dt,
             mode: Mode::Navigate as u32,
             reserved: 0,
         })

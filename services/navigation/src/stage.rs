@@ -21,13 +21,15 @@
 //! - A fresh successor (no checkpoint) starts again at s and recomputes exactly; only if the
 //!   samples from s are gone does the process, after a bound, start from the command's state
 //!   at the first available sample ([`NavigationStage::start_at_first_sample`]), flagged
-//!   `NAV_INPUT_DEGRADED`; a gap in the attitude sequence is flagged the same way.
+//!   `NAV_INPUT_DEGRADED`; a gap in the attitude sequence is flagged the same way, and a gap the
+//!   attitude stage bridged (`HEADER_GAP_BRIDGED`) also `NAV_GAP_BRIDGED`.
 
 use std::collections::VecDeque;
 
 use ins_messages::{
-    AttitudeSample, HEADER_CUT, HEADER_END_OF_STREAM, HEADER_STREAM_ERROR, Header, HeightAiding,
-    Mode, ModeCommand, NAV_HEIGHT_AIDED, NAV_HEIGHT_HELD, NAV_INPUT_DEGRADED, NavSolution,
+    AttitudeSample, HEADER_CUT, HEADER_END_OF_STREAM, HEADER_GAP_BRIDGED, HEADER_STREAM_ERROR,
+    Header, HeightAiding, Mode, ModeCommand, NAV_GAP_BRIDGED, NAV_HEIGHT_AIDED, NAV_HEIGHT_HELD,
+    NAV_INPUT_DEGRADED, NavSolution,
 };
 use ins_navmath::{HeightMode, NavigationState, NavigationUpdate, StrapdownConfig};
 use nalgebra::Vector3;
@@ -477,6 +479,10 @@ impl NavigationStage {
         };
         if std::mem::take(&mut self.flag_degraded) {
             flags |= NAV_INPUT_DEGRADED;
+        }
+        if s.header.flags & HEADER_GAP_BRIDGED != 0 {
+            // The attitude stage estimated the increments over missing samples.
+            flags |= NAV_GAP_BRIDGED | NAV_INPUT_DEGRADED;
         }
         let p = Published {
             imu_seq: seq,

@@ -11,6 +11,7 @@ use ins_runtime::StageArgs;
 use super::open::road_script;
 use crate::pacer::Pace;
 use crate::replay::Format;
+use ins_imu::xsens::Mount;
 
 /// The exit statuses, as shown by `ins-driver --help`.
 pub const EXIT_STATUS_HELP: &str = "\
@@ -50,6 +51,28 @@ impl From<FormatArg> for Format {
             FormatArg::Kfgins => Format::KfGins,
         }
     }
+}
+
+/// Protocol of a live sensor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Protocol {
+    /// Xsens MTi, MTData2 messages (DeltaQ, DeltaV; PacketCounter, SampleTimeFine,
+    /// StatusWord when present).
+    Xsens,
+}
+
+fn parse_mount(text: &str) -> Result<Mount, String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() == 3 {
+        let mut v = [0.0; 3];
+        for (slot, p) in v.iter_mut().zip(&parts) {
+            *slot = p
+                .parse()
+                .map_err(|_| format!("`{p}` is not a number of degrees (ROLL,PITCH,YAW)"))?;
+        }
+        return Mount::from_rpy_deg(v).map_err(|e| e.to_string());
+    }
+    Mount::from_axes(text).map_err(|e| e.to_string())
 }
 
 /// Simulated motion.
@@ -107,6 +130,37 @@ pub struct DriverCli {
     #[arg(long, value_enum, default_value_t = OnError::Stop, help_heading = "Replay")]
     pub on_error: OnError,
 
+    /// Read a live sensor on this serial port (or pseudo-terminal).
+    #[arg(long, value_name = "PATH", conflicts_with_all = ["imu", "udp"], help_heading = "Live")]
+    pub serial: Option<PathBuf>,
+    /// Read a live sensor from UDP datagrams sent to this address (one frame per datagram,
+    /// or a byte stream).
+    #[arg(
+        long,
+        value_name = "ADDR:PORT",
+        conflicts_with = "imu",
+        help_heading = "Live"
+    )]
+    pub udp: Option<std::net::SocketAddr>,
+    /// Protocol of the live sensor.
+    #[arg(long, value_enum, default_value_t = Protocol::Xsens, help_heading = "Live")]
+    pub protocol: Protocol,
+    /// Baud rate of --serial.
+    #[arg(long, default_value_t = 115_200, help_heading = "Live")]
+    pub baud: u32,
+    /// Mounting of the sensor: the directions of its x, y, z axes (`FLU`: forward, left, up,
+    /// the default; `FRD`, `RFU`, …) or ROLL,PITCH,YAW [deg] turning the default.
+    #[arg(long, default_value = "FLU", value_parser = parse_mount, allow_hyphen_values = true,
+          help_heading = "Live")]
+    pub mount: Mount,
+    /// End a live run after this much sensor time [s] from its first sample.
+    #[arg(long, value_name = "S", help_heading = "Live")]
+    pub stop_after_s: Option<f64>,
+    /// Write the live decoder's counters (JSON) to this file, at every checkpoint and at the
+    /// end.
+    #[arg(long, value_name = "PATH", help_heading = "Live")]
+    pub input_report: Option<PathBuf>,
+
     /// Simulated motion (when no --imu is given).
     #[arg(long, alias = "scenario", value_enum, default_value_t = SimKind::Stationary,
           help_heading = "Simulation")]
@@ -143,7 +197,8 @@ pub struct DriverCli {
     /// Length of the simulation [s] [default: 60 at rest, the script's length for road].
     #[arg(long, help_heading = "Simulation")]
     pub duration_s: Option<f64>,
-    /// Sample rate of the simulation [Hz], 50–2000.
+    /// Sample rate of the simulation [Hz], 50–2000; of a live sensor, its configured output
+    /// rate (the first sample's interval; without a PacketCounter, gaps are found against it).
     #[arg(long, default_value_t = 100.0, help_heading = "Simulation")]
     pub rate_hz: f64,
     /// Sensor grade of the simulation.
@@ -225,6 +280,11 @@ fn parse_speed(text: &str) -> Result<f64, String> {
 }
 
 impl DriverCli {
+    /// Whether the source is a live sensor (`--serial` or `--udp`).
+    pub fn is_live(&self) -> bool {
+        self.serial.is_some() || self.udp.is_some()
+    }
+
     /// The pacing asked for.
     pub fn pace(&self) -> Pace {
         match (self.realtime, self.speed) {

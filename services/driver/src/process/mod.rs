@@ -23,6 +23,7 @@
 //! [`HEADER_STREAM_ERROR`]: ins_messages::HEADER_STREAM_ERROR
 
 mod cli;
+mod live;
 mod open;
 mod outputs;
 mod recovery;
@@ -43,7 +44,8 @@ use crate::truth::TruthCsvWriter;
 use outputs::Outputs;
 use stream::Driver;
 
-pub use cli::{DriverCli, EXIT_STATUS_HELP, FormatArg, GradeArg, OnError, SimKind};
+pub use cli::{DriverCli, EXIT_STATUS_HELP, FormatArg, GradeArg, OnError, Protocol, SimKind};
+pub use live::input_report_json;
 pub use open::{open_source, road_script};
 pub use recovery::Cutter;
 pub use summary::Summary;
@@ -94,10 +96,47 @@ pub fn main(cli: DriverCli) -> i32 {
     }
 }
 
+/// The live driver (`--serial`, `--udp`): the port is opened before the stage, so the sensor's
+/// bytes wait in the kernel's buffer while the pipeline gets ready.
+fn run_live(cli: &DriverCli) -> (Option<Summary>, Result<(), DriverError>) {
+    let port = live::Port::open(cli);
+    let stage = match Stage::new(cli.stage.init(StageId::Driver)) {
+        Ok(s) => s,
+        Err(e) => {
+            return (
+                None,
+                Err(port.err().unwrap_or(DriverError::Setup(e.to_string()))),
+            );
+        }
+    };
+    let mut outputs =
+        match Outputs::with_imu_delivery(&stage, ins_messages::topics::Delivery::DropAndCount) {
+            Ok(o) => o,
+            Err(e) => return (None, Err(e)),
+        };
+    stage.set_state(StageState::Ready);
+    match port {
+        Ok(port) => live::run(&stage, &mut outputs, port, cli),
+        Err(e) => {
+            let names: Vec<&str> = cli.wait_ready.iter().map(String::as_str).collect();
+            let timeout = Duration::from_secs_f64(cli.ready_timeout_s.max(0.0));
+            let _ = stage.wait_for_ready(&names, timeout);
+            if let Err(end) = outputs.end_all(0, 0, true) {
+                tracing::error!("ending the streams: {end}");
+            }
+            stage.set_state(StageState::Failed);
+            (Some(Summary::default()), Err(e))
+        }
+    }
+}
+
 /// Runs the driver: returns what was published (once the stage is up) and the outcome.
 pub fn run(cli: &DriverCli) -> (Option<Summary>, Result<(), DriverError>) {
     if let Err(e) = Pacer::new(cli.pace()) {
         return (None, Err(DriverError::Setup(e.to_string())));
+    }
+    if cli.is_live() {
+        return run_live(cli);
     }
     // Open the inputs first: an input error is reported even if the shared memory is broken,
     // but the streams are still ended below so that consumers finish.

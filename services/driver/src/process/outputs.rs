@@ -1,7 +1,7 @@
 //! The three publishers of the driver and the end of their streams: each stream gets its
 //! end-of-stream sample once, flagged as a stream error after a failure.
 
-use ins_messages::topics::{HeightAidingTopic, RawImuTopic, TruthTopic};
+use ins_messages::topics::{Delivery, HeightAidingTopic, RawImuTopic, Topic, TruthTopic};
 use ins_messages::{
     HEADER_END_OF_STREAM, HEADER_STREAM_ERROR, Header, HeightAiding, RawImu, TruthSample,
 };
@@ -24,9 +24,14 @@ pub(super) struct Outputs {
 impl Outputs {
     /// The three publishers of `stage`, every stream open.
     pub(super) fn new(stage: &Stage) -> Result<Self, DriverError> {
+        Self::with_imu_delivery(stage, RawImuTopic::SPEC.default_delivery)
+    }
+
+    /// The same, the IMU samples delivered as given (drop-and-count for a live sensor).
+    pub(super) fn with_imu_delivery(stage: &Stage, imu: Delivery) -> Result<Self, DriverError> {
         Ok(Outputs {
             imu: stage
-                .publisher::<RawImuTopic>()
+                .publisher_with::<RawImuTopic>(imu)
                 .map_err(|e| setup("publisher")(&e))?,
             truth: stage
                 .publisher::<TruthTopic>()

@@ -18,7 +18,6 @@ pub struct DecoderConfig {
     pub mount: Mount,
 }
 
-
 /// Where the sensor's clock and counter stood at the last record.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Last {
