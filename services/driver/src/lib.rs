@@ -69,7 +69,7 @@ pub mod source;
 pub mod trajectory;
 pub mod truth;
 
-pub use ins_imu::{baro, error, record, replay};
+pub use ins_imu::{baro, error, record, replay, xsens};
 
 pub use error::{ErrorKind, ErrorPolicy, ReplayError, ReplayReport};
 pub use pacer::{InvalidSpeed, Pace, Pacer};

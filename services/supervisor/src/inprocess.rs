@@ -311,6 +311,8 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<Value, RunFailure> {
         lost: keeper.accounting.lost(),
         holes: keeper.accounting.holes(),
         checkpoints: 0,
+        input: None,
+        bridged: (0, 0),
     };
     let summary = summary_json(&record);
     if let Some(dir) = &plan.output_dir {

@@ -97,6 +97,17 @@ pub struct RawSource {
     pub speed: Option<f64>,
     /// Height aiding, CSV `t,h_m`.
     pub baro: Option<PathBuf>,
+    /// Live (`serial`): baud rate (default 115200).
+    pub baud: Option<u32>,
+    /// Live (`udp`): the address to listen on, `"ADDR:PORT"`.
+    pub addr: Option<String>,
+    /// Live: the sensor's protocol, `"xsens"` (the default).
+    pub protocol: Option<String>,
+    /// Live: the mounting, `"FLU"` (x forward, y left, z up: the default), `"FRD"`, … or
+    /// `[roll, pitch, yaw]` degrees turning the default.
+    pub mount: Option<toml::Value>,
+    /// Live: end the run after this much sensor time [s].
+    pub stop_after_s: Option<f64>,
 }
 
 fn default_scenario() -> String {
@@ -275,6 +286,15 @@ pub enum SourcePlan {
         /// Its format, if given.
         format: Option<String>,
     },
+    /// A live sensor (serial or UDP).
+    Live(crate::live::LivePlan),
+}
+
+impl SourcePlan {
+    /// Whether the source is a live sensor.
+    pub fn is_live(&self) -> bool {
+        matches!(self, SourcePlan::Live(_))
+    }
 }
 
 /// Phase limits in sample time.
@@ -546,11 +566,14 @@ fn validate_source(s: &RawSource, origin: &str, base: &Path) -> Result<SourcePla
                 format: s.format.clone(),
             }
         }
+        "serial" | "udp" => crate::live::validate(s, origin, base)?,
         other => {
             return Err(ConfigError::invalid(
                 origin,
                 "source.kind",
-                format!("unknown source kind {other:?}: use \"sim\" or \"replay\""),
+                format!(
+                    "unknown source kind {other:?}: use \"sim\", \"replay\", \"serial\" or \"udp\""
+                ),
             ));
         }
     };

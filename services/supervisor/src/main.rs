@@ -8,6 +8,7 @@ mod commands;
 mod inprocess;
 mod janitor;
 mod launch;
+mod live;
 mod output;
 mod process;
 mod reactions;

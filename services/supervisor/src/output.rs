@@ -10,6 +10,28 @@ use ins_messages::{AlignmentState, Mode, NavSolution};
 pub const SOLUTION_HEADER: &str =
     "t,lat_deg,lon_deg,h_m,ve,vn,vu,roll_deg,pitch_deg,heading_deg,mode";
 
+/// The extra column of a live run's `solution.csv`: what affected the solutions since the
+/// previous row (`ok`, or `gap_bridged`, `input_degraded`, `restored` joined by `|`).
+pub const STATUS_COLUMN: &str = "status";
+
+/// The status column's text of `NAV_*` flags.
+pub fn status_text(flags: u32) -> String {
+    let names: Vec<&str> = [
+        (ins_messages::NAV_GAP_BRIDGED, "gap_bridged"),
+        (ins_messages::NAV_INPUT_DEGRADED, "input_degraded"),
+        (ins_messages::NAV_RESTORED, "restored"),
+    ]
+    .iter()
+    .filter(|(f, _)| flags & f != 0)
+    .map(|(_, n)| *n)
+    .collect();
+    if names.is_empty() {
+        "ok".into()
+    } else {
+        names.join("|")
+    }
+}
+
 /// Row spacing in sample time [ns].
 pub const ROW_SPACING_NS: i64 = 100_000_000;
 
@@ -32,6 +54,8 @@ pub struct Row {
     pub rpy_deg: [f64; 3],
     /// Mode name.
     pub mode: &'static str,
+    /// `NAV_*` flags of the solution (0 for an alignment row).
+    pub flags: u32,
 }
 
 impl Row {
@@ -59,6 +83,8 @@ impl Row {
 
 /// Decimates rows onto the 0.1 s grid of sample time and keeps the last one for the end.
 pub struct SolutionWriter {
+    /// Whether rows end with the [`STATUS_COLUMN`], and the flags since the last row.
+    status: Option<u32>,
     out: Option<BufWriter<File>>,
     next_row_ns: Option<i64>,
     last: Option<Row>,
@@ -78,6 +104,8 @@ pub struct RowState {
     vel: [f64; 3],
     rpy_deg: [f64; 3],
     mode: String,
+    #[serde(default)]
+    flags: u32,
 }
 
 /// Where the writer stands: what a resumed run continues from.
@@ -89,6 +117,9 @@ pub struct WriterState {
     rows: u64,
     /// Bytes of `solution.csv` written (header included).
     pub bytes: u64,
+    /// The status column's flags since the last row, if the file has the column.
+    #[serde(default)]
+    status: Option<u32>,
 }
 
 impl WriterState {
@@ -117,21 +148,32 @@ fn mode_name(name: &str) -> &'static str {
 impl SolutionWriter {
     /// Writes to `path` (None: counts rows only).
     pub fn create(path: Option<&Path>) -> std::io::Result<Self> {
+        Self::create_with(path, false)
+    }
+
+    /// Writes to `path`, with the [`STATUS_COLUMN`] if `status` (a live run).
+    pub fn create_with(path: Option<&Path>, status: bool) -> std::io::Result<Self> {
+        let header = if status {
+            format!("{SOLUTION_HEADER},{STATUS_COLUMN}")
+        } else {
+            SOLUTION_HEADER.to_string()
+        };
         let out = match path {
             Some(p) => {
                 let mut w = BufWriter::new(File::create(p)?);
-                writeln!(w, "{SOLUTION_HEADER}")?;
+                writeln!(w, "{header}")?;
                 Some(w)
             }
             None => None,
         };
         Ok(SolutionWriter {
+            status: status.then_some(0),
             out,
             next_row_ns: None,
             last: None,
             last_written: None,
             rows: 0,
-            bytes: SOLUTION_HEADER.len() as u64 + 1,
+            bytes: header.len() as u64 + 1,
         })
     }
 
@@ -158,6 +200,7 @@ impl SolutionWriter {
             None => None,
         };
         Ok(SolutionWriter {
+            status: state.status,
             out,
             next_row_ns: state.next_row_ns,
             last: state.last.as_ref().map(|r| Row {
@@ -169,6 +212,7 @@ impl SolutionWriter {
                 vel: r.vel,
                 rpy_deg: r.rpy_deg,
                 mode: mode_name(&r.mode),
+                flags: r.flags,
             }),
             last_written: state.last_written,
             rows: state.rows,
@@ -189,10 +233,12 @@ impl SolutionWriter {
                 vel: r.vel,
                 rpy_deg: r.rpy_deg,
                 mode: r.mode.to_string(),
+                flags: r.flags,
             }),
             last_written: self.last_written,
             rows: self.rows,
             bytes: self.bytes,
+            status: self.status,
         }
     }
 
@@ -212,6 +258,9 @@ impl SolutionWriter {
             return Ok(());
         }
         self.last = Some(row);
+        if let Some(s) = self.status.as_mut() {
+            *s |= row.flags;
+        }
         let due = match self.next_row_ns {
             None => true,
             Some(n) => row.t_ns >= n,
@@ -229,7 +278,11 @@ impl SolutionWriter {
     }
 
     fn write(&mut self, row: &Row) -> std::io::Result<()> {
-        let line = row.format();
+        let mut line = row.format();
+        if let Some(s) = self.status.as_mut() {
+            line.push(',');
+            line.push_str(&status_text(std::mem::take(s) | row.flags));
+        }
         if let Some(w) = &mut self.out {
             writeln!(w, "{line}")?;
         }
@@ -273,6 +326,7 @@ pub fn alignment_row(r: &AlignmentState, site: (f64, f64, f64)) -> Row {
             r.euler[2].to_degrees(),
         ],
         mode: Mode::from_wire(r.phase).map(Mode::name).unwrap_or("idle"),
+        flags: 0,
     }
 }
 
@@ -291,6 +345,7 @@ pub fn nav_row(n: &NavSolution) -> Row {
             n.euler[2].to_degrees(),
         ],
         mode: Mode::Navigate.name(),
+        flags: n.flags,
     }
 }
 
@@ -308,6 +363,7 @@ mod tests {
             vel: [0.0; 3],
             rpy_deg: [0.0, 0.0, 359.99999999],
             mode: "navigate",
+            flags: 0,
         }
     }
 
@@ -330,6 +386,34 @@ mod tests {
         assert!(lines[2].starts_with("0.105000,"));
         assert!(lines.last().unwrap().starts_with("1.005000,"));
         assert!(lines[1].ends_with(",0.000000,navigate"), "{}", lines[1]);
+    }
+
+    #[test]
+    fn a_live_file_says_what_affected_the_solutions_since_the_last_row() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.csv");
+        let mut w = SolutionWriter::create_with(Some(&path), true).unwrap();
+        for k in 1..=40u64 {
+            let mut r = row(k, k as i64 * 10_000_000);
+            // A bridged gap between two rows of the grid.
+            if k == 15 {
+                r.flags = ins_messages::NAV_GAP_BRIDGED | ins_messages::NAV_INPUT_DEGRADED;
+            }
+            w.push(r).unwrap();
+        }
+        w.finish().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], format!("{SOLUTION_HEADER},status"));
+        // Rows at 0.01, 0.11, 0.21, 0.31 s and the last at 0.40 s.
+        let status: Vec<&str> = lines[1..]
+            .iter()
+            .map(|l| l.rsplit(',').next().unwrap())
+            .collect();
+        assert_eq!(
+            status,
+            ["ok", "ok", "gap_bridged|input_degraded", "ok", "ok"]
+        );
     }
 
     #[test]

@@ -92,6 +92,11 @@ pub struct RunRecord<'a> {
     pub holes: Vec<(u64, u64)>,
     /// Checkpoints received.
     pub checkpoints: u64,
+    /// A live sensor's input counters (the driver's report).
+    pub input: Option<Value>,
+    /// Navigation solutions after a gap the attitude stage bridged, and the samples missing
+    /// before them (by `imu_seq`).
+    pub bridged: (u64, u64),
 }
 
 /// The summary of a run as JSON (`summary.json`).
@@ -110,6 +115,8 @@ pub fn summary_json(r: &RunRecord) -> Value {
         })),
         "navigation_vs_truth": navigation_vs_truth(r),
         "samples": samples_json(r),
+        "input": r.input,
+        "gaps_bridged": json!({ "solutions": r.bridged.0, "samples": r.bridged.1 }),
         "rows": r.rows,
         "health": r.health.map(|hs| {
             // Samples lost anywhere make the run's health degraded at least.

@@ -18,10 +18,15 @@ Examples:
                                             navigate from a known attitude, no alignment
   ins run launch/default.toml --set source.duration_s=300 --set site.lat_deg=40
   ins run --realtime                        pace the replay at the sensor rate
+  ins run --serial /dev/ttyUSB0 --protocol xsens --baud 921600 --rate-hz 400 --out out/
+                                            a live Xsens MTi; ends on Ctrl-C (SIGINT/SIGTERM)
+  ins run --udp 0.0.0.0:16000 --protocol xsens --stop-after 600 --out out/
+                                            MTData2 frames over UDP, for 10 min of sensor time
 
 Exit status: 0 on success; 1 with a message saying what is wrong (set-up, bad input, a fault,
 an interruption); 2 bad arguments; 3 the run completed but IMU samples were lost on the way
-(the summary says how many and where).";
+(the summary says how many and where). A live run ends on SIGINT/SIGTERM or --stop-after with
+its outputs written: 0, or 3 when samples were missing (the sensor's gaps included).";
 
 /// Replay file formats.
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -96,6 +101,9 @@ pub struct RunArgs {
     /// Override any launch-file value, e.g. --set source.duration_s=300.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
+    /// Live sensor options (`--serial`, `--udp`, `--protocol`, …).
+    #[command(flatten)]
+    pub live: crate::live::LiveArgs,
 }
 
 impl RunArgs {
@@ -245,6 +253,7 @@ pub fn run(args: RunArgs) -> Result<(), crate::Failure> {
     if let Some(o) = &args.out {
         set.push(format!("output.dir={}", absolute(o)));
     }
+    set.extend(args.live.overrides()?);
     set.extend(args.set.iter().cloned());
     let initial_attitude = args
         .initial_attitude
@@ -259,6 +268,13 @@ pub fn run(args: RunArgs) -> Result<(), crate::Failure> {
         .unwrap_or([0.0; 3]);
     let (origin, text, base) = launch::read(args.launch.as_deref()).map_err(|e| e.to_string())?;
     let plan = launch::load_text(&origin, &text, &base, &set).map_err(|e| e.to_string())?;
+    if args.in_process && plan.source.is_live() {
+        return Err(
+            "--in-process is for offline replays: a live sensor runs in the pipeline"
+                .to_string()
+                .into(),
+        );
+    }
     let opts = RunOptions {
         initial_attitude,
         initial_velocity,
@@ -342,6 +358,7 @@ pub fn check(path: &Path, set: &[String]) -> Result<(), String> {
         match &plan.source {
             launch::SourcePlan::Sim { .. } => "simulator".to_string(),
             launch::SourcePlan::Replay { path, .. } => path.display().to_string(),
+            launch::SourcePlan::Live(live) => crate::live::describe(live),
         },
         plan.runtime.domain
     );

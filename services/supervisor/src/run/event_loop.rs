@@ -123,6 +123,8 @@ pub struct Supervisor<'a> {
     last_data_at: Instant,
     done_at: Option<Instant>,
     progress: Option<Instant>,
+    /// Solutions after a bridged gap, and the samples missing before them.
+    bridged: (u64, u64),
 }
 
 impl<'a> Supervisor<'a> {
@@ -182,6 +184,7 @@ impl<'a> Supervisor<'a> {
             last_data_at: now,
             done_at: None,
             progress: std::io::stderr().is_terminal().then_some(now),
+            bridged: (0, 0),
         }
     }
 
@@ -475,6 +478,14 @@ impl<'a> Supervisor<'a> {
         if self.navigation.start.is_none_or(|s| n.header.imu_seq < s) {
             return false;
         }
+        if n.flags & ins_messages::NAV_GAP_BRIDGED != 0 {
+            let before = self
+                .navigation
+                .last
+                .map_or(n.header.imu_seq, |l| l.header.imu_seq + 1);
+            self.bridged.0 += 1;
+            self.bridged.1 += n.header.imu_seq.saturating_sub(before);
+        }
         self.accounting.reflect(n.header.imu_seq);
         self.navigation.first.get_or_insert(n);
         if let Err(e) = self.writer.push(nav_row(&n)) {
@@ -717,6 +728,29 @@ impl<'a> Supervisor<'a> {
         }
     }
 
+    /// After SIGINT/SIGTERM in a live run: stops the driver (it ends its streams) and goes on
+    /// until the pipeline has flushed them, or a fault or stall ends the run.
+    pub fn drain_live(&mut self, ports: &Ports) -> Result<(), BoxError> {
+        eprintln!("ins: stopping the live input; flushing the pipeline");
+        if let Some(d) = self.children.get("driver") {
+            d.signal(libc::SIGTERM);
+        }
+        // The driver has ended: a stall is judged from now.
+        self.last_data_at = Instant::now();
+        let until = Instant::now() + STALL_LIMIT;
+        while Instant::now() < until {
+            if self.step(ports)? == Flow::Finish {
+                return Ok(());
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        self.fault.get_or_insert(format!(
+            "the pipeline did not flush within {} s after the live input stopped",
+            STALL_LIMIT.as_secs()
+        ));
+        Ok(())
+    }
+
     /// Whether the alignment completed (Navigate was commanded on its report).
     pub fn aligned(&self) -> bool {
         self.alignment.navigate_report.is_some()
@@ -761,6 +795,8 @@ impl<'a> Supervisor<'a> {
             lost: self.accounting.lost(),
             holes: self.accounting.holes(),
             checkpoints: self.keeper.received(),
+            input: None,
+            bridged: self.bridged,
         }
     }
 

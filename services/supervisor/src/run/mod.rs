@@ -87,6 +87,11 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
         None => navigate_command(&mut commander, opts, true),
     };
     mark("ports");
+    let report = crate::live::report_path(&plan.runtime.domain);
+    if plan.source.is_live() {
+        // An earlier run's report of the same domain name is not this run's.
+        let _ = std::fs::remove_file(&report);
+    }
     let mut children = start_stages(plan, aligning, resume.as_ref().map(|r| &r.restore))?;
     mark("stages started");
     let simulated = matches!(plan.source, SourcePlan::Sim { .. });
@@ -125,9 +130,18 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
             r.snapshot.writer.rows()
         );
     }
-    let end = ports
+    let mut end = ports
         .stage
         .run(&ports.wakeables(), |_wake| sup.step(&ports));
+    if plan.source.is_live() && matches!(end, Ok(ins_runtime::RunEnd::Terminated)) {
+        // A live run ends on SIGINT/SIGTERM: the driver ends its streams and the pipeline
+        // flushes, so the outputs are complete.
+        if let Err(e) = sup.drain_live(&ports) {
+            sup.fault
+                .get_or_insert(format!("supervisor loop failed: {e}"));
+        }
+        end = Ok(ins_runtime::RunEnd::Finished);
+    }
     mark("data done");
     sup.stop(&ports);
     mark("stages stopped");
@@ -140,7 +154,11 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
             false
         }
     };
-    let summary = summary_json(&sup.record());
+    let mut record = sup.record();
+    if plan.source.is_live() {
+        record.input = crate::live::take_report(&report);
+    }
+    let summary = summary_json(&record);
     if let Some(dir) = &plan.output_dir {
         let text = serde_json::to_string_pretty(&summary).unwrap_or_default();
         if let Err(e) = std::fs::write(dir.join("summary.json"), text + "\n") {
@@ -312,7 +330,7 @@ fn open_writer(
     let path = plan.output_dir.as_ref().map(|d| d.join("solution.csv"));
     match resume {
         Some(state) => SolutionWriter::resume(path.as_deref(), state),
-        None => SolutionWriter::create(path.as_deref()),
+        None => SolutionWriter::create_with(path.as_deref(), plan.source.is_live()),
     }
     .map_err(|e| RunFailure::Setup(format!("cannot write solution.csv: {e}")))
 }

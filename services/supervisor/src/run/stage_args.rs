@@ -67,6 +67,10 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
                         a.extend(["--imu-format".into(), f.clone()]);
                     }
                 }
+                SourcePlan::Live(live) => {
+                    let report = crate::live::report_path(&rt.domain);
+                    a.extend(crate::live::driver_args(live, &report));
+                }
             }
             if let Some(b) = &plan.baro {
                 a.extend(["--baro".into(), b.display().to_string()]);

@@ -1,0 +1,405 @@
+//! A live Xsens MTi without hardware: MTData2 frames written by the encoder from simulated
+//! samples into a pseudo-terminal and a UDP socket on the loopback, with garbage, a bad
+//! checksum, a dropped frame and a split frame. The summary's `input` counts what the test
+//! injected; the navigation over the pty gives the rows of the same samples replayed from a
+//! file; the gaps over UDP are bridged, flagged and counted as lost.
+
+mod common;
+
+use std::io::Write;
+use std::net::UdpSocket;
+use std::os::fd::{FromRawFd, OwnedFd};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use common::*;
+use ins_driver::sensor::ImuErrors;
+use ins_driver::trajectory::{Script, Segment};
+use ins_driver::xsens::{Decoder, DecoderConfig, Encoder, Format, Mount};
+use ins_driver::{ImuCsvWriter, ImuRecord, SimConfig, Simulator};
+use ins_system_tests::{DomainGuard, Proc, unique_domain};
+
+const SITE: (f64, f64, f64) = (48.0, 11.0, 500.0);
+const HEADING_DEG: f64 = 60.0;
+
+/// Error-free increments of a short drive: accelerate, turn right, hold.
+fn drive(rate_hz: f64, n: u64) -> Vec<ImuRecord> {
+    let (lat, lon, h) = SITE;
+    let script = Script::new(
+        lat.to_radians(),
+        lon.to_radians(),
+        h,
+        0.0,
+        HEADING_DEG.to_radians(),
+    )
+    .then(Segment::Hold { duration: 2.0 })
+    .then(Segment::Accelerate {
+        duration: 5.0,
+        accel: 1.5,
+    })
+    .then(Segment::Turn {
+        duration: 10.0,
+        rate: 4f64.to_radians(),
+    })
+    .then(Segment::Hold { duration: 60.0 });
+    let config = SimConfig {
+        rate_hz,
+        duration_s: n as f64 / rate_hz,
+        errors: ImuErrors::ideal(),
+        seed: 1,
+    };
+    let mut sim = Simulator::scripted(script, config).unwrap();
+    let mut v = Vec::new();
+    while let Some((r, _)) = sim.next_sample() {
+        v.push(r);
+    }
+    assert_eq!(v.len() as u64, n);
+    v
+}
+
+fn site_args() -> Vec<String> {
+    let (lat, lon, h) = SITE;
+    [
+        "--lat".to_string(),
+        lat.to_string(),
+        "--lon".into(),
+        lon.to_string(),
+        "--height".into(),
+        h.to_string(),
+        "--initial-attitude".into(),
+        format!("0,0,{HEADING_DEG}"),
+    ]
+    .to_vec()
+}
+
+/// Waits until the domain's driver reports Running (the pipeline is ready and it reads).
+fn wait_driver_running(domain: &ins_runtime::Domain, timeout: Duration) {
+    use ins_messages::topics::HeartbeatTopic;
+    let opts =
+        ins_runtime::StageOptions::new(ins_messages::StageId::Tool, "test-live", domain.clone());
+    let watcher = ins_runtime::Stage::new(opts).unwrap();
+    let beats = watcher.subscriber::<HeartbeatTopic>().unwrap();
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if let Some(hb) = beats.receive_timeout(Duration::from_millis(100)).unwrap()
+            && hb.instance_name() == "driver"
+            && ins_messages::StageState::from_wire(hb.state)
+                == Some(ins_messages::StageState::Running)
+        {
+            return;
+        }
+    }
+    panic!("the driver never reported Running");
+}
+
+/// A pseudo-terminal pair in raw mode: (master, slave path); the slave stays open in the test
+/// so that what is written before the driver opens it waits in the terminal's buffer.
+fn pty() -> (std::fs::File, OwnedFd, String) {
+    let (mut master, mut slave) = (0, 0);
+    // SAFETY: openpty writes the two descriptors it opens; no name, termios or size given.
+    let rc = unsafe {
+        libc::openpty(
+            &mut master,
+            &mut slave,
+            std::ptr::null_mut(),
+            std::ptr::null(),
+            std::ptr::null(),
+        )
+    };
+    assert_eq!(rc, 0, "openpty: {}", std::io::Error::last_os_error());
+    // SAFETY: both descriptors were just opened by openpty and are owned here.
+    let (master, slave) = unsafe {
+        (
+            std::fs::File::from_raw_fd(master),
+            OwnedFd::from_raw_fd(slave),
+        )
+    };
+    let mut tio = std::mem::MaybeUninit::<libc::termios>::uninit();
+    use std::os::fd::AsRawFd;
+    // SAFETY: tcgetattr fills the termios of a valid terminal descriptor; cfmakeraw and
+    // tcsetattr take that termios.
+    unsafe {
+        assert_eq!(libc::tcgetattr(slave.as_raw_fd(), tio.as_mut_ptr()), 0);
+        let mut tio = tio.assume_init();
+        libc::cfmakeraw(&mut tio);
+        assert_eq!(libc::tcsetattr(slave.as_raw_fd(), libc::TCSANOW, &tio), 0);
+    }
+    let mut buf = [0 as libc::c_char; 128];
+    // SAFETY: ttyname_r writes a NUL-terminated name into the buffer of the given length.
+    let rc = unsafe { libc::ttyname_r(slave.as_raw_fd(), buf.as_mut_ptr(), buf.len()) };
+    assert_eq!(rc, 0);
+    // SAFETY: the buffer holds a NUL-terminated string now.
+    let name = unsafe { std::ffi::CStr::from_ptr(buf.as_ptr()) }
+        .to_string_lossy()
+        .into_owned();
+    (master, slave, name)
+}
+
+/// The records a decoder gives for `bytes`.
+fn decode(bytes: &[u8], rate_hz: f64) -> Vec<ImuRecord> {
+    let mut dec = Decoder::new(DecoderConfig {
+        rate_hz: Some(rate_hz),
+        mount: Mount::default(),
+    });
+    dec.push(bytes);
+    let mut out = Vec::new();
+    while let Some(r) = dec.next_record() {
+        out.push(r.unwrap());
+    }
+    out
+}
+
+fn rows(path: &Path) -> Vec<Vec<String>> {
+    read_csv(path)
+}
+
+/// The rows of two solution files agree: the same times and modes, and the numbers to their
+/// last printed digit (the live interval comes from the sensor clock, the replay's from the
+/// printed times, which may differ in the last bit).
+fn assert_same_rows(live: &[Vec<String>], replay: &[Vec<String>]) {
+    assert_eq!(live.len(), replay.len(), "row counts");
+    let tol = [0.0, 2e-9, 2e-9, 2e-4, 2e-4, 2e-4, 2e-4, 2e-6, 2e-6, 2e-6];
+    for (a, b) in live.iter().zip(replay) {
+        assert_eq!(a[0], b[0], "times");
+        assert_eq!(a[10], b[10], "modes");
+        for i in 1..10 {
+            let (x, y): (f64, f64) = (a[i].parse().unwrap(), b[i].parse().unwrap());
+            assert!(
+                (x - y).abs() <= tol[i],
+                "column {i} at t = {}: {x} vs {y}",
+                a[0]
+            );
+        }
+    }
+}
+
+#[test]
+fn pty_with_garbage_a_bad_frame_and_a_split_frame_navigates_as_the_replay_of_its_samples() {
+    let rate = 100.0;
+    let n = 2001u64; // 20 s after the first sample: --stop-after 20 ends on the last
+    let recs = drive(rate, n);
+    let mut enc =
+        Encoder::new(Format::Float32, Mount::default(), rate).with_origin(4_000_000_000, 65_000);
+    let frames: Vec<Vec<u8>> = recs.iter().map(|r| enc.frame(r)).collect();
+    let garbage: Vec<u8> = vec![0x55, 0xFA, 0x00, 0x13, 0xFA, 0xFF, 0x36, 0xF0, 0x01, 0x02];
+    let mut corrupted = frames[200].clone();
+    corrupted[30] ^= 0x08;
+
+    let domain = unique_domain("livepty");
+    let _g = DomainGuard(domain.clone());
+    let out = tempfile::tempdir().unwrap();
+    let (mut master, _slave, path) = pty();
+    let out_s = out.path().display().to_string();
+    let mut args: Vec<String> = [
+        "run",
+        "--serial",
+        &path,
+        "--protocol",
+        "xsens",
+        "--baud",
+        "921600",
+        "--rate-hz",
+        "100",
+        "--stop-after",
+        "20",
+        "--out",
+        &out_s,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    args.extend(site_args());
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut p = Proc::spawn("ins", ins(&domain, &args));
+    wait_driver_running(&domain, Duration::from_secs(60));
+    let mut stream = Vec::new();
+    for (k, f) in frames.iter().enumerate() {
+        let mut piece = Vec::new();
+        match k {
+            100 => piece.extend_from_slice(&garbage),
+            // A corrupted copy before the real frame: nothing is lost.
+            200 => piece.extend_from_slice(&corrupted),
+            _ => {}
+        }
+        piece.extend_from_slice(f);
+        if k == 300 {
+            // Split across two writes (and reads).
+            let (a, b) = piece.split_at(17);
+            master.write_all(a).unwrap();
+            master.flush().unwrap();
+            std::thread::sleep(Duration::from_millis(30));
+            master.write_all(b).unwrap();
+        } else {
+            master.write_all(&piece).unwrap();
+        }
+        stream.extend(piece);
+        if k % 4 == 0 {
+            // About 400 frames/s: four times the sensor's rate.
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+    let (status, lines) = p.wait_exit(LONG);
+    assert!(status.success(), "ins failed ({status}): {lines:?}");
+    let summary = read_summary(out.path());
+    let input = &summary["input"];
+    assert_eq!(input["frames"], n, "{summary}");
+    // The garbage holds a false frame start (FA FF 36, length 240) whose checksum fails too.
+    assert_eq!(input["checksum_errors"], 2, "{input}");
+    assert_eq!(input["resyncs"], 2, "{input}");
+    assert_eq!(
+        input["bytes_skipped"],
+        (garbage.len() + corrupted.len()) as u64,
+        "{input}"
+    );
+    assert_eq!(input["gaps"], 0, "{input}");
+    assert_eq!(summary["samples"]["lost"], 0, "{summary}");
+    assert_eq!(summary["samples"]["read"], n, "{summary}");
+    assert_clean(&domain);
+
+    // The same samples (decoded from the same bytes) replayed from a file.
+    let decoded = decode(&stream, rate);
+    assert_eq!(decoded.len() as u64, n);
+    let csv = out.path().join("samples.csv");
+    let mut w = ImuCsvWriter::create(&csv).unwrap();
+    for r in &decoded {
+        w.write(r).unwrap();
+    }
+    w.finish().unwrap();
+    let domain2 = unique_domain("livereplay");
+    let _g2 = DomainGuard(domain2.clone());
+    let out2 = tempfile::tempdir().unwrap();
+    let (csv_s, out2_s) = (csv.display().to_string(), out2.path().display().to_string());
+    let mut args: Vec<String> = ["run", "--imu", &csv_s, "--out", &out2_s]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    args.extend(site_args());
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    run_ok(&domain2, &args);
+
+    let live = rows(&out.path().join("solution.csv"));
+    let replay = rows(&out2.path().join("solution.csv"));
+    assert!(
+        live.iter().all(|r| r.len() == 12 && r[11] == "ok"),
+        "{:?}",
+        live[0]
+    );
+    assert_same_rows(&live, &replay);
+    // It navigated: 7.5 m/s after the acceleration, a 40° turn.
+    let last = live.last().unwrap();
+    let speed = (last[4].parse::<f64>().unwrap()).hypot(last[5].parse::<f64>().unwrap());
+    assert!((speed - 7.5).abs() < 0.01, "{speed}");
+    let heading: f64 = last[9].parse().unwrap();
+    assert!((heading - (HEADING_DEG + 40.0)).abs() < 0.01, "{heading}");
+}
+
+/// A UDP port free on the loopback now.
+fn free_udp_port() -> u16 {
+    let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+    s.local_addr().unwrap().port()
+}
+
+#[test]
+fn udp_gaps_are_counted_bridged_flagged_and_lost_and_sigint_ends_the_run() {
+    let rate = 200.0;
+    let n = 1600u64;
+    let recs = drive(rate, n);
+    let mut enc = Encoder::new(Format::Float64, Mount::default(), rate);
+    let frames: Vec<Vec<u8>> = recs.iter().map(|r| enc.frame(r)).collect();
+    let garbage = vec![0xFA, 0x01, 0x02, 0x03, 0x04];
+    let (bad_at, dropped_at, split_at) = (500usize, 800usize, 1000usize);
+    let mut bad = frames[bad_at].clone();
+    bad[12] ^= 0x01;
+
+    let domain = unique_domain("liveudp");
+    let _g = DomainGuard(domain.clone());
+    let out = tempfile::tempdir().unwrap();
+    let port = free_udp_port();
+    let addr = format!("127.0.0.1:{port}");
+    let out_s = out.path().display().to_string();
+    let mut args: Vec<String> = [
+        "run",
+        "--udp",
+        &addr,
+        "--protocol",
+        "xsens",
+        "--rate-hz",
+        "200",
+        "--out",
+        &out_s,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    args.extend(site_args());
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut p = Proc::spawn("ins", ins(&domain, &args));
+    wait_driver_running(&domain, Duration::from_secs(60));
+    let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    for (k, f) in frames.iter().enumerate() {
+        match k {
+            300 => {
+                tx.send_to(&garbage, &addr).unwrap();
+                tx.send_to(f, &addr).unwrap();
+            }
+            k if k == bad_at => {
+                tx.send_to(&bad, &addr).unwrap();
+            }
+            k if k == dropped_at => {}
+            k if k == split_at => {
+                tx.send_to(&f[..20], &addr).unwrap();
+                tx.send_to(&f[20..], &addr).unwrap();
+            }
+            _ => {
+                tx.send_to(f, &addr).unwrap();
+            }
+        }
+        if k % 2 == 0 {
+            // About 1000 frames/s: five times the sensor's rate.
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+    // Let the last frames through, then stop the run as a user would.
+    std::thread::sleep(Duration::from_millis(300));
+    p.signal(libc::SIGINT);
+    let (status, lines) = p.wait_exit(LONG);
+    // Two samples never came: the run completed, lost them, and says so (status 3).
+    assert_eq!(status.code(), Some(3), "{lines:?}");
+    let summary = read_summary(out.path());
+    let input = &summary["input"];
+    assert_eq!(input["frames"], n - 2, "{summary}");
+    assert_eq!(input["checksum_errors"], 1, "{input}");
+    assert_eq!(input["resyncs"], 2, "{input}");
+    assert_eq!(
+        input["bytes_skipped"],
+        (garbage.len() + bad.len()) as u64,
+        "{input}"
+    );
+    assert_eq!(input["gaps"], 2, "{input}");
+    assert_eq!(summary["samples"]["lost"], 2, "{summary}");
+    assert_eq!(summary["samples"]["read"], n, "{summary}");
+    let holes = summary["samples"]["holes"].to_string();
+    assert!(
+        holes.contains(&format!("{bad_at}")) && holes.contains(&format!("{dropped_at}")),
+        "{holes}"
+    );
+    assert_eq!(summary["gaps_bridged"]["solutions"], 2, "{summary}");
+    assert_eq!(summary["gaps_bridged"]["samples"], 2, "{summary}");
+    let sol = rows(&out.path().join("solution.csv"));
+    let flagged: Vec<&str> = sol
+        .iter()
+        .filter(|r| r[11] != "ok")
+        .map(|r| r[0].as_str())
+        .collect();
+    assert_eq!(flagged.len(), 2, "{flagged:?}");
+    assert!(
+        sol.iter()
+            .filter(|r| r[11] != "ok")
+            .all(|r| r[11] == "gap_bridged|input_degraded")
+    );
+    // The rows go on to the last sample.
+    let last = sol.last().unwrap();
+    let t_end: f64 = last[0].parse().unwrap();
+    assert!((t_end - n as f64 / rate).abs() < 1e-6, "{t_end}");
+    assert_clean(&domain);
+}
