@@ -30,7 +30,12 @@ Examples:
   ins-driver --imu lasergyro.imu --wait-ready calibration,health,alignment,ins
   ins-driver --sim stationary --lat 34.2 --height 380 --attitude 0.3,0.8,90.6 \\
              --grade tactical --duration-s 600 --rate-hz 100 --realtime
-  ins-driver --imu run.csv --baro baro.csv --on-error skip --speed 10";
+  ins-driver --imu run.csv --baro baro.csv --on-error skip --speed 10
+  ins-driver --serial /dev/ttyUSB0 --baud 921600 --protocol xsens --rate-hz 400 --mount FRD
+  ins-driver --udp 0.0.0.0:16000 --protocol xsens --stop-after-s 600 --input-report in.json
+A live driver (--serial, --udp) publishes drop-and-count and ends on SIGINT/SIGTERM or after
+--stop-after-s of sensor time; a configuration problem of the sensor (no DeltaQ/DeltaV, fixed
+point) stops it with status 1 and a message naming the output.";
 
 /// File format of `--imu`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
