@@ -403,3 +403,95 @@ fn udp_gaps_are_counted_bridged_flagged_and_lost_and_sigint_ends_the_run() {
     assert!((t_end - n as f64 / rate).abs() < 1e-6, "{t_end}");
     assert_clean(&domain);
 }
+
+/// CPU time (user + system) of a process so far [s].
+fn cpu_s(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let after = stat.rsplit(')').next().unwrap_or("");
+    let f: Vec<&str> = after.split_whitespace().collect();
+    // Fields 14 and 15 (utime, stime) are the 12th and 13th after the name.
+    let ticks: f64 = f.get(11..13).map_or(0.0, |v| {
+        v.iter().filter_map(|x| x.parse::<f64>().ok()).sum()
+    });
+    // SAFETY: sysconf has no preconditions.
+    ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
+}
+
+/// The figures of the closing note: a 400 Hz MTi over UDP in real time for 30 s:
+/// the CPU of every process over 20 s of steady state, and the latency from a frame's arrival
+/// to its navigation solution. `cargo test --release -p ins-supervisor --test live -- --ignored
+/// --nocapture`.
+#[test]
+#[ignore = "a 30 s measurement"]
+fn measure_400_hz_live_input() {
+    let rate = 400.0;
+    let n = 12_000u64;
+    let recs = drive(rate, n);
+    let mut enc = Encoder::new(Format::Float32, Mount::default(), rate);
+    let frames: Vec<Vec<u8>> = recs.iter().map(|r| enc.frame(r)).collect();
+    let domain = unique_domain("live400");
+    let _g = DomainGuard(domain.clone());
+    let out = tempfile::tempdir().unwrap();
+    let addr = format!("127.0.0.1:{}", free_udp_port());
+    let out_s = out.path().display().to_string();
+    let mut args: Vec<String> = [
+        "run",
+        "--udp",
+        &addr,
+        "--protocol",
+        "xsens",
+        "--rate-hz",
+        "400",
+        "--out",
+        &out_s,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    args.extend(site_args());
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut p = Proc::spawn("ins", ins(&domain, &args));
+    wait_driver_running(&domain, Duration::from_secs(60));
+    let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let start = Instant::now();
+    let mut pids: Vec<(u32, String)> = Vec::new();
+    let mut first: Vec<f64> = Vec::new();
+    let mut window = (Instant::now(), Instant::now());
+    for (k, f) in frames.iter().enumerate() {
+        let due = start + Duration::from_secs_f64(k as f64 / rate);
+        if let Some(wait) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
+        tx.send_to(f, &addr).unwrap();
+        if k == 2000 {
+            pids = ins_system_tests::processes_in_domain(&domain)
+                .into_iter()
+                .map(|(pid, a)| (pid, a[0].rsplit('/').next().unwrap().to_string()))
+                .collect();
+            pids.push((p.pid(), "ins".into()));
+            first = pids.iter().map(|(pid, _)| cpu_s(*pid)).collect();
+            window.0 = Instant::now();
+        }
+        if k == 10_000 {
+            window.1 = Instant::now();
+            let wall = window.1.duration_since(window.0).as_secs_f64();
+            let mut total = 0.0;
+            for ((pid, name), c0) in pids.iter().zip(&first) {
+                let pct = (cpu_s(*pid) - c0) / wall * 100.0;
+                total += pct;
+                println!("cpu {name:<16} {pct:5.1} % of a core");
+            }
+            println!("cpu total            {total:5.1} % of a core (over {wall:.1} s at 400 Hz)");
+        }
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    p.signal(libc::SIGINT);
+    let (status, lines) = p.wait_exit(LONG);
+    assert!(status.success(), "{lines:?}");
+    let summary = read_summary(out.path());
+    println!(
+        "latency frame arrival -> navigation solution: p50 {} us, p99 {} us; input {}",
+        summary["health"]["latency_p50_us"], summary["health"]["latency_p99_us"], summary["input"]
+    );
+    assert_eq!(summary["input"]["frames"], n);
+}
