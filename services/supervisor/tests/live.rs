@@ -495,3 +495,83 @@ fn measure_400_hz_live_input() {
     );
     assert_eq!(summary["input"]["frames"], n);
 }
+
+#[test]
+fn a_killed_live_driver_is_restarted_and_what_came_meanwhile_is_lost_and_counted() {
+    let rate = 200.0;
+    let n = 1600u64;
+    let recs = drive(rate, n);
+    let mut enc = Encoder::new(Format::Float32, Mount::default(), rate);
+    let frames: Vec<Vec<u8>> = recs.iter().map(|r| enc.frame(r)).collect();
+    let domain = unique_domain("livekill");
+    let _g = DomainGuard(domain.clone());
+    let out = tempfile::tempdir().unwrap();
+    let addr = format!("127.0.0.1:{}", free_udp_port());
+    let out_s = out.path().display().to_string();
+    let mut args: Vec<String> = [
+        "run",
+        "--udp",
+        &addr,
+        "--protocol",
+        "xsens",
+        "--rate-hz",
+        "200",
+        "--out",
+        &out_s,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    args.extend(site_args());
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut p = Proc::spawn("ins", ins(&domain, &args));
+    wait_driver_running(&domain, Duration::from_secs(60));
+    let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let start = Instant::now();
+    for (k, f) in frames.iter().enumerate() {
+        // Real time: the sensor does not wait for a driver.
+        let due = start + Duration::from_secs_f64(k as f64 / rate);
+        if let Some(wait) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
+        // While no driver listens the datagrams are dropped (an error is possible too).
+        let _ = tx.send_to(f, &addr);
+        if k == 500 {
+            let pid = stage_pid(&domain, "driver").expect("a driver");
+            // SAFETY: kill(2) on the driver of this test's domain.
+            unsafe {
+                libc::kill(pid as i32, libc::SIGKILL);
+            }
+        }
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    p.signal(libc::SIGINT);
+    let (status, lines) = p.wait_exit(LONG);
+    assert_eq!(status.code(), Some(3), "{lines:?}");
+    let summary = read_summary(out.path());
+    assert!(
+        summary["stages"]["driver"]["restarts"].as_u64().unwrap() >= 1,
+        "{summary}"
+    );
+    let samples = &summary["samples"];
+    // The successor numbers its samples by the sensor's counter: the last one is n − 1.
+    assert_eq!(samples["read"], n, "{summary}");
+    let lost = samples["lost"].as_u64().unwrap();
+    assert!(lost > 0, "{summary}");
+    assert_eq!(
+        samples["processed"].as_u64().unwrap() + lost,
+        n,
+        "{summary}"
+    );
+    // The decoder's gaps count the samples since the predecessor's checkpoint: at least the
+    // ones nobody published.
+    assert!(
+        summary["input"]["gaps"].as_u64().unwrap() >= lost,
+        "{summary}"
+    );
+    assert!(
+        summary["gaps_bridged"]["solutions"].as_u64().unwrap() >= 1,
+        "{summary}"
+    );
+    assert_clean(&domain);
+}
