@@ -158,6 +158,12 @@ fn rows(path: &Path) -> Vec<Vec<String>> {
 /// printed times, which may differ in the last bit).
 fn assert_same_rows(live: &[Vec<String>], replay: &[Vec<String>]) {
     assert_eq!(live.len(), replay.len(), "row counts");
+    let identical = live
+        .iter()
+        .zip(replay)
+        .filter(|(a, b)| a[..11] == b[..11])
+        .count();
+    eprintln!("{identical} of {} rows identical to the digit", live.len());
     let tol = [0.0, 2e-9, 2e-9, 2e-4, 2e-4, 2e-4, 2e-4, 2e-6, 2e-6, 2e-6];
     for (a, b) in live.iter().zip(replay) {
         assert_eq!(a[0], b[0], "times");

@@ -22,7 +22,8 @@ Exit status:
   10  an input file cannot be read          11  missing or bad header
   12  malformed line                        13  NaN or infinity
   14  time not increasing                   15  gap (with --on-error stop)
-  16  value beyond the sensor range         20  unusable simulation parameters
+  16  value beyond the sensor range         17  live sensor output not usable
+  20  unusable simulation parameters
 Input errors are reported as FILE:LINE: PROBLEM; what was published before stays valid and
 every stream is ended with an end-of-stream sample flagged as a stream error.
 
@@ -35,7 +36,7 @@ Examples:
   ins-driver --udp 0.0.0.0:16000 --protocol xsens --stop-after-s 600 --input-report in.json
 A live driver (--serial, --udp) publishes drop-and-count and ends on SIGINT/SIGTERM or after
 --stop-after-s of sensor time; a configuration problem of the sensor (no DeltaQ/DeltaV, fixed
-point) stops it with status 1 and a message naming the output.";
+point, no time) stops it with status 17 and a message naming the output.";
 
 /// File format of `--imu`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]

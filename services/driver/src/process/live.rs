@@ -219,7 +219,7 @@ impl Live<'_> {
                 self.decoder.push(&buf[..n]);
             }
             while let Some(r) = self.decoder.next_record() {
-                let r = r.map_err(|e| DriverError::Setup(e.to_string()))?;
+                let r = r?;
                 let mut raw = raw_imu(&r, received_ns);
                 let cut = self.cutter.is_cut(r.t_ns);
                 if cut {
@@ -302,7 +302,7 @@ pub(super) fn run(
         Err(ReceiveError::Interrupted) => Ok(true),
         Err(e) => Err(DriverError::Setup(format!("waiting for consumers: {e}"))),
     };
-    live.decoder.finish();
+    // Bytes still held at the end are input not read, not skipped: they are not counted.
     let counters = live.decoder.counters();
     write_report(live.report, &counters);
     let failed = result.is_err();

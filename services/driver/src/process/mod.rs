@@ -63,6 +63,10 @@ pub enum DriverError {
     /// Shared memory, consumers not ready, the truth file, a failed send.
     #[error("{0}")]
     Setup(String),
+    /// A live sensor sends what the decoder cannot use (no DeltaQ/DeltaV, fixed point, no
+    /// time): its configuration must change.
+    #[error("{0}")]
+    Sensor(#[from] ins_imu::xsens::XsensError),
 }
 
 impl DriverError {
@@ -72,6 +76,7 @@ impl DriverError {
             DriverError::Input(e) => e.exit_code(),
             DriverError::Sim(e) => e.exit_code(),
             DriverError::Setup(_) => 1,
+            DriverError::Sensor(_) => 17,
         }
     }
 }

@@ -105,7 +105,7 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
                 "--imu-timeout-ms".into(),
                 plan.mode_plan.imu_stopped_ms.to_string(),
             ]);
-            if plan.speed.is_none() {
+            if plan.speed.is_none() && !plan.source.is_live() {
                 // As fast as possible, samples wait in the queues by design.
                 a.extend(["--latency-limit-ms".into(), "0".into()]);
             }
