@@ -18,9 +18,11 @@ use crate::checkpoints::CheckpointKeeper;
 use crate::commander::Commander;
 use crate::janitor::Janitor;
 use crate::launch::LaunchPlan;
+use crate::notify::{Notifier, Observed};
 use crate::output::{SolutionWriter, alignment_row, nav_row};
 use crate::process::{ChildEvent, Children};
 use crate::reactions::{HealthReactions, Reaction};
+use crate::recovery_time::RecoveryTimer;
 use crate::sequencer::Sequencer;
 use crate::summary::{RunRecord, StageRecord};
 use crate::truth::TruthKeeper;
@@ -105,6 +107,8 @@ pub struct Supervisor<'a> {
     last_housekeeping: Instant,
     janitor: Option<Janitor>,
     accounting: Accounting,
+    /// How long the output paused for each death of a stage.
+    recovery: RecoveryTimer,
     /// Successors started, by stage: pid, when; their predecessor's node is cleaned once they
     /// are ready.
     successors: BTreeMap<String, (u32, Instant)>,
@@ -125,6 +129,8 @@ pub struct Supervisor<'a> {
     progress: Option<Instant>,
     /// Solutions after a bridged gap, and the samples missing before them.
     bridged: (u64, u64),
+    /// systemd notifications (with `NOTIFY_SOCKET`).
+    notifier: Notifier,
 }
 
 impl<'a> Supervisor<'a> {
@@ -173,6 +179,7 @@ impl<'a> Supervisor<'a> {
             last_housekeeping: now,
             janitor: Some(Janitor::start(domain)),
             accounting: Accounting::default(),
+            recovery: RecoveryTimer::default(),
             successors: BTreeMap::new(),
             carried: BTreeMap::new(),
             blocked_reported: BTreeMap::new(),
@@ -185,6 +192,7 @@ impl<'a> Supervisor<'a> {
             done_at: None,
             progress: std::io::stderr().is_terminal().then_some(now),
             bridged: (0, 0),
+            notifier: Notifier::from_env(Duration::from_millis(plan.runtime.stale_after_ms)),
         }
     }
 
@@ -240,6 +248,7 @@ impl<'a> Supervisor<'a> {
                 }
             }
             self.show_progress();
+            self.notify();
         }
         self.persist();
         Ok(self.decide_end(got_data))
@@ -456,6 +465,7 @@ impl<'a> Supervisor<'a> {
         self.alignment.answers.insert(r.header.imu_seq, answer);
         self.last_command = Some(answer);
         if let Some(t) = d.transition {
+            self.notifier.on_mode(t.to.name());
             eprintln!(
                 "ins: t={:.1} s  {} -> {}: {}",
                 t.t_s,
@@ -487,6 +497,11 @@ impl<'a> Supervisor<'a> {
             self.bridged.1 += n.header.imu_seq.saturating_sub(before);
         }
         self.accounting.reflect(n.header.imu_seq);
+        for (stage, ms) in self.recovery.solution(n.header.imu_seq, Instant::now()) {
+            eprintln!(
+                "ins: stage {stage} recovered: the first new solution came {ms:.1} ms after its end was seen"
+            );
+        }
         self.navigation.first.get_or_insert(n);
         if let Err(e) = self.writer.push(nav_row(&n)) {
             self.write_error = Some(e.to_string());
@@ -562,6 +577,7 @@ impl<'a> Supervisor<'a> {
     }
 
     fn on_health(&mut self, hs: HealthStatus) {
+        self.notifier.on_health(hs.level);
         let reactions = self
             .health
             .on_status(&hs, self.navigation.done, self.fault.is_some());
@@ -601,6 +617,10 @@ impl<'a> Supervisor<'a> {
                     restart_in,
                 } => {
                     self.carry(&name);
+                    if restart_in.is_some() {
+                        let last = self.navigation.last.map(|n| n.header.imu_seq);
+                        self.recovery.died(&name, Instant::now(), last);
+                    }
                     if !success && restart_in.is_none() {
                         // Its node is dead and nothing will take its place: remove it now.
                         // A restarted stage's predecessor stays until the successor is ready,
@@ -629,6 +649,39 @@ impl<'a> Supervisor<'a> {
         }
     }
 
+    /// The systemd notifications due now (see [`crate::notify`]).
+    fn notify(&mut self) {
+        let all_ready = self.children.iter().all(|c| {
+            c.pid().is_none_or(|pid| {
+                self.watch.last(&c.plan.name).is_some_and(|hb| {
+                    hb.pid == pid
+                        && matches!(
+                            StageState::from_wire(hb.state),
+                            Some(StageState::Ready | StageState::Running | StageState::Finished)
+                        )
+                })
+            })
+        });
+        let mode = self.mode_name();
+        let faulted = self.fault.is_some();
+        self.notifier.tick(Observed {
+            all_ready,
+            mode,
+            faulted,
+        });
+    }
+
+    /// The name of the mode in force, as in `solution.csv` (`fault` after a fault).
+    fn mode_name(&self) -> &'static str {
+        if self.fault.is_some() {
+            Mode::Fault.name()
+        } else if self.navigation.start.is_some() {
+            Mode::Navigate.name()
+        } else {
+            self.sequencer.mode().name()
+        }
+    }
+
     fn show_progress(&mut self) {
         let Some(last) = self.progress else {
             return;
@@ -650,11 +703,7 @@ impl<'a> Supervisor<'a> {
         eprint!(
             "\rins: sample time {:8.1} s  mode {:<16} wall {:6.1} s ",
             t,
-            if self.navigation.start.is_some() {
-                "navigate"
-            } else {
-                self.sequencer.mode().name()
-            },
+            self.mode_name(),
             self.started.elapsed().as_secs_f64()
         );
     }
@@ -712,6 +761,9 @@ impl<'a> Supervisor<'a> {
     /// After the loop: ends the progress line, stops and reaps the stages, takes their last
     /// heartbeats (final counters), cleans up and flushes the solution.
     pub fn stop(&mut self, ports: &Ports) {
+        // The last mode (a fault found at the end) before STOPPING=1.
+        self.notify();
+        self.notifier.stopping();
         if self.progress.is_some() {
             eprintln!();
         }
@@ -781,6 +833,7 @@ impl<'a> Supervisor<'a> {
                     exe: c.plan.exe.display().to_string(),
                     exit: c.last_exit.clone(),
                     restarts: c.restart_count,
+                    recovery_ms: self.recovery.of(&c.plan.name).to_vec(),
                     heartbeat: self.watch.last(&c.plan.name).copied(),
                     carried: self.carried.get(&c.plan.name).copied().unwrap_or_default(),
                 })
