@@ -57,6 +57,8 @@ struct Keeper<'a> {
     last_nav: Option<NavSolution>,
     fault: Option<String>,
     write_error: Option<String>,
+    /// Solutions after a bridged gap, and the samples missing before them.
+    bridged: (u64, u64),
 }
 
 impl Keeper<'_> {
@@ -119,6 +121,7 @@ impl Keeper<'_> {
         if self.nav_start.is_none_or(|s| n.header.imu_seq < s) {
             return;
         }
+        crate::summary::count_bridged(&mut self.bridged, self.last_nav.as_ref(), n);
         self.accounting.reflect(n.header.imu_seq);
         self.first_nav.get_or_insert(*n);
         if let Err(e) = self.writer.push(nav_row(n)) {
@@ -265,6 +268,7 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<Value, RunFailure> {
         last_nav: None,
         fault: None,
         write_error: None,
+        bridged: (0, 0),
     };
     // The first command.
     let first = match opts.initial_attitude {
@@ -312,7 +316,7 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<Value, RunFailure> {
         holes: keeper.accounting.holes(),
         checkpoints: 0,
         input: None,
-        bridged: (0, 0),
+        bridged: keeper.bridged,
     };
     let summary = summary_json(&record);
     if let Some(dir) = &plan.output_dir {

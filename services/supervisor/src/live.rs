@@ -308,3 +308,119 @@ pub fn describe(live: &LivePlan) -> String {
         LivePort::Udp { addr } => format!("{} on UDP {addr}", live.protocol),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn source(text: &str) -> RawSource {
+        toml::from_str(text).unwrap()
+    }
+
+    #[test]
+    fn a_udp_source_with_angles_becomes_the_driver_options() {
+        let s = source(
+            "kind = \"udp\"\naddr = \"127.0.0.1:16000\"\nprotocol = \"xsens\"\nrate_hz = 400\n\
+             mount = [0, 0.5, 90]\nstop_after_s = 60",
+        );
+        let SourcePlan::Live(live) = validate(&s, "t.toml", Path::new("/")).unwrap() else {
+            panic!("not live");
+        };
+        assert_eq!(
+            live.port,
+            LivePort::Udp {
+                addr: "127.0.0.1:16000".parse().unwrap()
+            }
+        );
+        let a = driver_args(&live, Path::new("/tmp/r.json"));
+        for pair in [
+            ["--udp", "127.0.0.1:16000"],
+            ["--protocol", "xsens"],
+            ["--rate-hz", "400"],
+            ["--mount", "0,0.5,90"],
+            ["--input-report", "/tmp/r.json"],
+            ["--stop-after-s", "60"],
+        ] {
+            assert!(a.windows(2).any(|w| w == pair), "{pair:?} in {a:?}");
+        }
+    }
+
+    #[test]
+    fn bad_live_sources_name_the_key() {
+        for (text, key) in [
+            ("kind = \"serial\"", "source.path"),
+            (
+                "kind = \"serial\"\npath = \"/dev/null\"\nbaud = 100",
+                "source.baud",
+            ),
+            ("kind = \"udp\"", "source.addr"),
+            ("kind = \"udp\"\naddr = \"x:1\"", "source.addr"),
+            (
+                "kind = \"udp\"\naddr = \"1.2.3.4:5\"\nprotocol = \"nmea\"",
+                "source.protocol",
+            ),
+            (
+                "kind = \"udp\"\naddr = \"1.2.3.4:5\"\nmount = \"XYZ\"",
+                "source.mount",
+            ),
+            (
+                "kind = \"udp\"\naddr = \"1.2.3.4:5\"\nmount = [1, 2]",
+                "source.mount",
+            ),
+            (
+                "kind = \"udp\"\naddr = \"1.2.3.4:5\"\nmount = 3",
+                "source.mount",
+            ),
+            (
+                "kind = \"udp\"\naddr = \"1.2.3.4:5\"\nrate_hz = 0",
+                "source.rate_hz",
+            ),
+            (
+                "kind = \"udp\"\naddr = \"1.2.3.4:5\"\nstop_after_s = -1",
+                "source.stop_after_s",
+            ),
+        ] {
+            let e = validate(&source(text), "t.toml", Path::new("/")).unwrap_err();
+            assert_eq!(e.key, key, "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn command_line_options_become_overrides() {
+        let a = LiveArgs {
+            serial: Some("/dev/ttyUSB0".into()),
+            protocol: Some("xsens".into()),
+            baud: Some(921_600),
+            mount: Some("FRD".into()),
+            ..LiveArgs::default()
+        };
+        let set = a.overrides().unwrap();
+        assert!(
+            set.contains(&"source.kind=\"serial\"".to_string()),
+            "{set:?}"
+        );
+        assert!(
+            set.contains(&"source.path=\"/dev/ttyUSB0\"".to_string()),
+            "{set:?}"
+        );
+        assert!(set.contains(&"source.baud=921600".to_string()), "{set:?}");
+        assert!(set.contains(&"source.mount=\"FRD\"".to_string()), "{set:?}");
+        let angles = LiveArgs {
+            udp: Some("0.0.0.0:1".into()),
+            protocol: Some("xsens".into()),
+            mount: Some("0, -2.5, 90".into()),
+            ..LiveArgs::default()
+        };
+        assert!(
+            angles
+                .overrides()
+                .unwrap()
+                .contains(&"source.mount=[0,-2.5,90]".to_string())
+        );
+        let no_protocol = LiveArgs {
+            udp: Some("0.0.0.0:1".into()),
+            ..LiveArgs::default()
+        };
+        assert!(no_protocol.overrides().unwrap_err().contains("--protocol"));
+    }
+}

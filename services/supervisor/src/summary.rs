@@ -51,6 +51,16 @@ impl StageRecord {
     }
 }
 
+/// Counts solution `n` in `bridged` (solutions, samples missing before them) if the attitude
+/// stage bridged a gap before it; `last` is the solution before it.
+pub fn count_bridged(bridged: &mut (u64, u64), last: Option<&NavSolution>, n: &NavSolution) {
+    if n.flags & ins_messages::NAV_GAP_BRIDGED != 0 {
+        let before = last.map_or(n.header.imu_seq, |l| l.header.imu_seq + 1);
+        bridged.0 += 1;
+        bridged.1 += n.header.imu_seq.saturating_sub(before);
+    }
+}
+
 /// What a run produced, for the summary.
 #[derive(Debug, Clone)]
 pub struct RunRecord<'a> {

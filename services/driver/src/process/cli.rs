@@ -330,4 +330,44 @@ mod tests {
         let road = DriverCli::try_parse_from(["ins-driver", "--scenario", "road"]).unwrap();
         assert_eq!(road.sim, SimKind::Road);
     }
+
+    #[test]
+    fn live_options_parse_and_conflict_with_a_replay() {
+        let cli = DriverCli::try_parse_from([
+            "ins-driver",
+            "--udp",
+            "127.0.0.1:16000",
+            "--mount",
+            "FRD",
+            "--stop-after-s",
+            "5",
+        ])
+        .unwrap();
+        assert!(cli.is_live());
+        assert_eq!(cli.mount, Mount::from_axes("FRD").unwrap());
+        assert_eq!(cli.protocol, Protocol::Xsens);
+        let turned = DriverCli::try_parse_from([
+            "ins-driver",
+            "--serial",
+            "/dev/ttyUSB0",
+            "--mount",
+            "0,0,-90",
+        ])
+        .unwrap();
+        assert_eq!(
+            turned.mount,
+            Mount::from_rpy_deg([0.0, 0.0, -90.0]).unwrap()
+        );
+        assert_eq!(turned.baud, 115_200);
+        for bad in [
+            &["ins-driver", "--udp", "nowhere"][..],
+            &["ins-driver", "--serial", "/dev/x", "--mount", "FRU"],
+            &["ins-driver", "--serial", "/dev/x", "--imu", "a.csv"],
+            &["ins-driver", "--serial", "/dev/x", "--udp", "127.0.0.1:1"],
+            &["ins-driver", "--udp", "127.0.0.1:1", "--protocol", "nmea"],
+        ] {
+            assert!(DriverCli::try_parse_from(bad).is_err(), "{bad:?}");
+        }
+        assert!(!DriverCli::try_parse_from(["ins-driver"]).unwrap().is_live());
+    }
 }

@@ -488,14 +488,7 @@ impl<'a> Supervisor<'a> {
         if self.navigation.start.is_none_or(|s| n.header.imu_seq < s) {
             return false;
         }
-        if n.flags & ins_messages::NAV_GAP_BRIDGED != 0 {
-            let before = self
-                .navigation
-                .last
-                .map_or(n.header.imu_seq, |l| l.header.imu_seq + 1);
-            self.bridged.0 += 1;
-            self.bridged.1 += n.header.imu_seq.saturating_sub(before);
-        }
+        crate::summary::count_bridged(&mut self.bridged, self.navigation.last.as_ref(), &n);
         self.accounting.reflect(n.header.imu_seq);
         for (stage, ms) in self.recovery.solution(n.header.imu_seq, Instant::now()) {
             eprintln!(
