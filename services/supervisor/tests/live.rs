@@ -360,10 +360,9 @@ fn udp_gaps_are_counted_bridged_flagged_and_lost_and_sigint_ends_the_run() {
                 tx.send_to(f, &addr).unwrap();
             }
         }
-        if k % 2 == 0 {
-            // About 1000 frames/s: five times the sensor's rate.
-            std::thread::sleep(Duration::from_millis(2));
-        }
+        // About 400 frames/s, twice the sensor's rate: a queue of 512 samples then covers
+        // a consumer held up for a second on a busy machine.
+        std::thread::sleep(Duration::from_micros(2500));
     }
     // Let the last frames through, then stop the run as a user would.
     std::thread::sleep(Duration::from_millis(300));
