@@ -580,3 +580,80 @@ fn a_killed_live_driver_is_restarted_and_what_came_meanwhile_is_lost_and_counted
     );
     assert_clean(&domain);
 }
+
+#[test]
+fn a_stopped_consumer_never_holds_the_sensor_up() {
+    let rate = 200.0;
+    let n = 2000u64;
+    let recs = drive(rate, n);
+    let mut enc = Encoder::new(Format::Float32, Mount::default(), rate);
+    let frames: Vec<Vec<u8>> = recs.iter().map(|r| enc.frame(r)).collect();
+    let domain = unique_domain("livestop");
+    let _g = DomainGuard(domain.clone());
+    let out = tempfile::tempdir().unwrap();
+    let addr = format!("127.0.0.1:{}", free_udp_port());
+    let out_s = out.path().display().to_string();
+    let mut args: Vec<String> = [
+        "run",
+        "--udp",
+        &addr,
+        "--protocol",
+        "xsens",
+        "--rate-hz",
+        "200",
+        "--out",
+        &out_s,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    args.extend(site_args());
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut p = Proc::spawn("ins", ins(&domain, &args));
+    wait_driver_running(&domain, Duration::from_secs(60));
+    let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let start = Instant::now();
+    let mut stopped = None;
+    for (k, f) in frames.iter().enumerate() {
+        let due = start + Duration::from_secs_f64(k as f64 / rate);
+        if let Some(wait) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
+        tx.send_to(f, &addr).unwrap();
+        if k == 400 {
+            // The calibration stage, the driver's consumer, stops (its queue of 512 fills in
+            // 2.6 s); the supervisor finds it stale and restarts it.
+            let pid = stage_pid(&domain, "calibration").expect("calibration");
+            // SAFETY: kill(2) on a stage of this test's domain.
+            unsafe {
+                libc::kill(pid as i32, libc::SIGSTOP);
+            }
+            stopped = Some(pid);
+        }
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    p.signal(libc::SIGINT);
+    let (status, lines) = p.wait_exit(LONG);
+    if let Some(pid) = stopped {
+        // SAFETY: as above (it may be gone: killed by the supervisor).
+        unsafe {
+            libc::kill(pid as i32, libc::SIGCONT);
+        }
+    }
+    assert!(status.success(), "{lines:?}");
+    let summary = read_summary(out.path());
+    // The driver read every frame in time, and the restarted consumer took what it missed
+    // from the driver's resend history: nothing lost.
+    assert_eq!(summary["input"]["frames"], n, "{summary}");
+    assert_eq!(summary["input"]["gaps"], 0, "{summary}");
+    assert!(
+        summary["stages"]["calibration"]["restarts"]
+            .as_u64()
+            .unwrap()
+            >= 1,
+        "{summary}"
+    );
+    assert_eq!(summary["samples"]["lost"], 0, "{summary}");
+    assert_eq!(summary["samples"]["read"], n, "{summary}");
+    assert_clean(&domain);
+}
