@@ -446,3 +446,25 @@ proptest! {
         prop_assert_eq!(c.frames, out.len() as u64);
     }
 }
+
+#[test]
+fn an_impossible_length_is_skipped_without_waiting_for_its_bytes() {
+    let recs = records(3);
+    let mut enc = Encoder::new(Format::Float32, Mount::default(), RATE);
+    // A header claiming 65535 bytes of data (beyond any MTi message), then good frames.
+    let mut stream = vec![0xFA, 0xFF, 0x36, 0xFF, 0xFF, 0xFF];
+    for r in &recs {
+        stream.extend(enc.frame(r));
+    }
+    let mut dec = Decoder::new(config());
+    let out = decode_all(&mut dec, &stream);
+    assert_eq!(out.len(), 3);
+    let c = dec.counters();
+    assert_eq!((c.resyncs, c.bytes_skipped, c.checksum_errors), (1, 6, 0));
+    // A frame cut off by the end of the input: held, and not a sample.
+    let mut dec = Decoder::new(config());
+    let f = enc.frame(&recs[0]);
+    assert!(decode_all(&mut dec, &f[..f.len() - 1]).is_empty());
+    dec.finish();
+    assert_eq!(dec.counters().bytes_skipped, (f.len() - 1) as u64);
+}
