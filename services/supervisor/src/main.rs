@@ -14,6 +14,7 @@ mod output;
 mod process;
 mod reactions;
 mod realtime;
+mod recording;
 mod recovery_time;
 mod run;
 mod sequencer;
@@ -41,6 +42,10 @@ enum Command {
     /// simulated navigation-grade IMU on a stationary base: alignment, then navigation).
     #[command(after_help = commands::run::EXAMPLES)]
     Run(commands::run::RunArgs),
+    /// Replay a recording (`ins run --record FILE.mcap`): its raw inputs through the pipeline
+    /// with the recorded plan; the same solution.csv, byte for byte.
+    #[command(after_help = commands::replay::EXAMPLES)]
+    Replay(commands::replay::ReplayArgs),
     /// Validate a launch file: names the key and the problem of every error.
     Check {
         /// The launch file.
@@ -127,6 +132,7 @@ fn main() -> ExitCode {
         }
         Command::Run(args) => commands::run::run(args),
         Command::Doctor(args) => commands::doctor::doctor(args),
+        Command::Replay(args) => commands::replay::replay(args),
         Command::Check { launch, set } => {
             commands::run::check(&launch, &set).map_err(Failure::from)
         }

@@ -18,6 +18,7 @@ Examples:
                                             navigate from a known attitude, no alignment
   ins run launch/default.toml --set source.duration_s=300 --set site.lat_deg=40
   ins run --realtime                        pace the replay at the sensor rate
+  ins run --record run.mcap --out out/      ... recording it (replay: ins replay run.mcap)
   ins run --serial /dev/ttyUSB0 --protocol xsens --baud 921600 --rate-hz 400 --out out/
                                             a live Xsens MTi; ends on Ctrl-C (SIGINT/SIGTERM)
   ins run --udp 0.0.0.0:16000 --protocol xsens --stop-after 600 --out out/
@@ -104,6 +105,10 @@ pub struct RunArgs {
     /// Live sensor options (`--serial`, `--udp`, `--protocol`, …).
     #[command(flatten)]
     pub live: crate::live::LiveArgs,
+    /// Record the run to FILE.mcap: its raw inputs (to replay it exactly with `ins replay`)
+    /// and channels Foxglove and Lichtblick show (map, pose, plots).
+    #[arg(long, value_name = "FILE.mcap", conflicts_with_all = ["resume", "in_process"])]
+    pub record: Option<PathBuf>,
 }
 
 impl RunArgs {
@@ -254,6 +259,9 @@ pub fn run(args: RunArgs) -> Result<(), crate::Failure> {
         set.push(format!("output.dir={}", absolute(o)));
     }
     set.extend(args.live.overrides()?);
+    if let Some(r) = &args.record {
+        set.push(format!("output.record={}", absolute(r)));
+    }
     set.extend(args.set.iter().cloned());
     let initial_attitude = args
         .initial_attitude
@@ -327,9 +335,19 @@ fn resume(dir: &Path) -> Result<(), crate::Failure> {
     start(&plan, &opts)
 }
 
-fn start(plan: &crate::launch::LaunchPlan, opts: &RunOptions) -> Result<(), crate::Failure> {
+/// Runs a checked plan (the pipeline, or in this process) and maps the outcome to a failure.
+pub fn start(plan: &crate::launch::LaunchPlan, opts: &RunOptions) -> Result<(), crate::Failure> {
     if let Some(dir) = &plan.output_dir {
         prepare_output(dir).map_err(|e| e.to_string())?;
+    }
+    if opts.in_process
+        && (plan.record.is_some() || matches!(plan.source, launch::SourcePlan::Recording { .. }))
+    {
+        return Err(crate::Failure::from(
+            "--in-process neither records nor replays recordings: run the pipeline (without \
+             --in-process)"
+                .to_string(),
+        ));
     }
     let result = if opts.in_process {
         crate::inprocess::run(plan, opts)
@@ -357,7 +375,9 @@ pub fn check(path: &Path, set: &[String]) -> Result<(), String> {
         plan.stages.len(),
         match &plan.source {
             launch::SourcePlan::Sim { .. } => "simulator".to_string(),
-            launch::SourcePlan::Replay { path, .. } => path.display().to_string(),
+            launch::SourcePlan::Replay { path, .. } | launch::SourcePlan::Recording { path } => {
+                path.display().to_string()
+            }
             launch::SourcePlan::Live(live) => crate::live::describe(live),
         },
         plan.runtime.domain

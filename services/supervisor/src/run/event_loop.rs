@@ -131,6 +131,8 @@ pub struct Supervisor<'a> {
     bridged: (u64, u64),
     /// systemd notifications (with `NOTIFY_SOCKET`).
     notifier: Notifier,
+    /// The derived channels of `ins run --record`.
+    pub tap: Option<crate::recording::Tap>,
 }
 
 impl<'a> Supervisor<'a> {
@@ -193,6 +195,7 @@ impl<'a> Supervisor<'a> {
             progress: std::io::stderr().is_terminal().then_some(now),
             bridged: (0, 0),
             notifier: Notifier::from_env(Duration::from_millis(plan.runtime.stale_after_ms)),
+            tap: None,
         }
     }
 
@@ -431,8 +434,12 @@ impl<'a> Supervisor<'a> {
             return false;
         }
         self.accounting.reflect(r.header.imu_seq);
+        let rows = self.writer.rows();
         if let Err(e) = self.writer.push(alignment_row(&r, self.plan.site)) {
             self.write_error = Some(e.to_string());
+        }
+        if let Some(t) = self.tap.as_mut() {
+            t.alignment(&r, self.writer.rows() > rows);
         }
         let cut = r.header.flags & HEADER_CUT != 0;
         if r.flags & ALIGN_CHECKPOINT == 0 {
@@ -496,8 +503,12 @@ impl<'a> Supervisor<'a> {
             );
         }
         self.navigation.first.get_or_insert(n);
+        let rows = self.writer.rows();
         if let Err(e) = self.writer.push(nav_row(&n)) {
             self.write_error = Some(e.to_string());
+        }
+        if let Some(t) = self.tap.as_mut() {
+            t.navigation(&n, self.writer.rows() > rows);
         }
         self.navigation.last = Some(n);
         n.header.flags & HEADER_CUT != 0
@@ -571,6 +582,9 @@ impl<'a> Supervisor<'a> {
 
     fn on_health(&mut self, hs: HealthStatus) {
         self.notifier.on_health(hs.level);
+        if let Some(t) = &self.tap {
+            t.health(&hs);
+        }
         let reactions = self
             .health
             .on_status(&hs, self.navigation.done, self.fault.is_some());
@@ -768,8 +782,12 @@ impl<'a> Supervisor<'a> {
             j.finish();
         }
         let _ = ins_runtime::cleanup::cleanup_dead_nodes(self.domain);
+        let rows = self.writer.rows();
         if let Err(e) = self.writer.finish() {
             self.write_error = Some(e.to_string());
+        }
+        if let Some(t) = self.tap.as_mut() {
+            t.finished(self.writer.rows() > rows);
         }
     }
 
