@@ -51,6 +51,16 @@ impl StageRecord {
     }
 }
 
+/// Counts solution `n` in `bridged` (solutions, samples missing before them) if the attitude
+/// stage bridged a gap before it; `last` is the solution before it.
+pub fn count_bridged(bridged: &mut (u64, u64), last: Option<&NavSolution>, n: &NavSolution) {
+    if n.flags & ins_messages::NAV_GAP_BRIDGED != 0 {
+        let before = last.map_or(n.header.imu_seq, |l| l.header.imu_seq + 1);
+        bridged.0 += 1;
+        bridged.1 += n.header.imu_seq.saturating_sub(before);
+    }
+}
+
 /// What a run produced, for the summary.
 #[derive(Debug, Clone)]
 pub struct RunRecord<'a> {
@@ -94,6 +104,11 @@ pub struct RunRecord<'a> {
     pub holes: Vec<(u64, u64)>,
     /// Checkpoints received.
     pub checkpoints: u64,
+    /// A live sensor's input counters (the driver's report).
+    pub input: Option<Value>,
+    /// Navigation solutions after a gap the attitude stage bridged, and the samples missing
+    /// before them (by `imu_seq`).
+    pub bridged: (u64, u64),
 }
 
 /// The summary of a run as JSON (`summary.json`).
@@ -112,6 +127,8 @@ pub fn summary_json(r: &RunRecord) -> Value {
         })),
         "navigation_vs_truth": navigation_vs_truth(r),
         "samples": samples_json(r),
+        "input": r.input,
+        "gaps_bridged": json!({ "solutions": r.bridged.0, "samples": r.bridged.1 }),
         "rows": r.rows,
         "health": r.health.map(|hs| {
             // Samples lost anywhere make the run's health degraded at least.

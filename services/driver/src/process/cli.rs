@@ -11,6 +11,7 @@ use ins_runtime::StageArgs;
 use super::open::road_script;
 use crate::pacer::Pace;
 use crate::replay::Format;
+use ins_imu::xsens::Mount;
 
 /// The exit statuses, as shown by `ins-driver --help`.
 pub const EXIT_STATUS_HELP: &str = "\
@@ -21,7 +22,8 @@ Exit status:
   10  an input file cannot be read          11  missing or bad header
   12  malformed line                        13  NaN or infinity
   14  time not increasing                   15  gap (with --on-error stop)
-  16  value beyond the sensor range         20  unusable simulation parameters
+  16  value beyond the sensor range         17  live sensor output not usable
+  20  unusable simulation parameters
 Input errors are reported as FILE:LINE: PROBLEM; what was published before stays valid and
 every stream is ended with an end-of-stream sample flagged as a stream error.
 
@@ -29,7 +31,12 @@ Examples:
   ins-driver --imu lasergyro.imu --wait-ready calibration,health,alignment,ins
   ins-driver --sim stationary --lat 34.2 --height 380 --attitude 0.3,0.8,90.6 \\
              --grade tactical --duration-s 600 --rate-hz 100 --realtime
-  ins-driver --imu run.csv --baro baro.csv --on-error skip --speed 10";
+  ins-driver --imu run.csv --baro baro.csv --on-error skip --speed 10
+  ins-driver --serial /dev/ttyUSB0 --baud 921600 --protocol xsens --rate-hz 400 --mount FRD
+  ins-driver --udp 0.0.0.0:16000 --protocol xsens --stop-after-s 600 --input-report in.json
+A live driver (--serial, --udp) publishes drop-and-count and ends on SIGINT/SIGTERM or after
+--stop-after-s of sensor time; a configuration problem of the sensor (no DeltaQ/DeltaV, fixed
+point, no time) stops it with status 17 and a message naming the output.";
 
 /// File format of `--imu`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -50,6 +57,28 @@ impl From<FormatArg> for Format {
             FormatArg::Kfgins => Format::KfGins,
         }
     }
+}
+
+/// Protocol of a live sensor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Protocol {
+    /// Xsens MTi, MTData2 messages (DeltaQ, DeltaV; PacketCounter, SampleTimeFine,
+    /// StatusWord when present).
+    Xsens,
+}
+
+fn parse_mount(text: &str) -> Result<Mount, String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() == 3 {
+        let mut v = [0.0; 3];
+        for (slot, p) in v.iter_mut().zip(&parts) {
+            *slot = p
+                .parse()
+                .map_err(|_| format!("`{p}` is not a number of degrees (ROLL,PITCH,YAW)"))?;
+        }
+        return Mount::from_rpy_deg(v).map_err(|e| e.to_string());
+    }
+    Mount::from_axes(text).map_err(|e| e.to_string())
 }
 
 /// Simulated motion.
@@ -112,6 +141,37 @@ pub struct DriverCli {
     #[arg(long, value_enum, default_value_t = OnError::Stop, help_heading = "Replay")]
     pub on_error: OnError,
 
+    /// Read a live sensor on this serial port (or pseudo-terminal).
+    #[arg(long, value_name = "PATH", conflicts_with_all = ["imu", "udp"], help_heading = "Live")]
+    pub serial: Option<PathBuf>,
+    /// Read a live sensor from UDP datagrams sent to this address (one frame per datagram,
+    /// or a byte stream).
+    #[arg(
+        long,
+        value_name = "ADDR:PORT",
+        conflicts_with = "imu",
+        help_heading = "Live"
+    )]
+    pub udp: Option<std::net::SocketAddr>,
+    /// Protocol of the live sensor.
+    #[arg(long, value_enum, default_value_t = Protocol::Xsens, help_heading = "Live")]
+    pub protocol: Protocol,
+    /// Baud rate of --serial.
+    #[arg(long, default_value_t = 115_200, help_heading = "Live")]
+    pub baud: u32,
+    /// Mounting of the sensor: the directions of its x, y, z axes (`FLU`: forward, left, up,
+    /// the default; `FRD`, `RFU`, …) or ROLL,PITCH,YAW [deg] turning the default.
+    #[arg(long, default_value = "FLU", value_parser = parse_mount, allow_hyphen_values = true,
+          help_heading = "Live")]
+    pub mount: Mount,
+    /// End a live run after this much sensor time [s] from its first sample.
+    #[arg(long, value_name = "S", help_heading = "Live")]
+    pub stop_after_s: Option<f64>,
+    /// Write the live decoder's counters (JSON) to this file, at every checkpoint and at the
+    /// end.
+    #[arg(long, value_name = "PATH", help_heading = "Live")]
+    pub input_report: Option<PathBuf>,
+
     /// Simulated motion (when no --imu is given).
     #[arg(long, alias = "scenario", value_enum, default_value_t = SimKind::Stationary,
           help_heading = "Simulation")]
@@ -148,7 +208,8 @@ pub struct DriverCli {
     /// Length of the simulation [s] [default: 60 at rest, the script's length for road].
     #[arg(long, help_heading = "Simulation")]
     pub duration_s: Option<f64>,
-    /// Sample rate of the simulation [Hz], 50–2000.
+    /// Sample rate of the simulation [Hz], 50–2000; of a live sensor, its configured output
+    /// rate (the first sample's interval; without a PacketCounter, gaps are found against it).
     #[arg(long, default_value_t = 100.0, help_heading = "Simulation")]
     pub rate_hz: f64,
     /// Sensor grade of the simulation.
@@ -230,6 +291,11 @@ fn parse_speed(text: &str) -> Result<f64, String> {
 }
 
 impl DriverCli {
+    /// Whether the source is a live sensor (`--serial` or `--udp`).
+    pub fn is_live(&self) -> bool {
+        self.serial.is_some() || self.udp.is_some()
+    }
+
     /// The pacing asked for.
     pub fn pace(&self) -> Pace {
         match (self.realtime, self.speed) {
@@ -268,5 +334,45 @@ mod tests {
         assert_eq!(south.lat, -33.9);
         let road = DriverCli::try_parse_from(["ins-driver", "--scenario", "road"]).unwrap();
         assert_eq!(road.sim, SimKind::Road);
+    }
+
+    #[test]
+    fn live_options_parse_and_conflict_with_a_replay() {
+        let cli = DriverCli::try_parse_from([
+            "ins-driver",
+            "--udp",
+            "127.0.0.1:16000",
+            "--mount",
+            "FRD",
+            "--stop-after-s",
+            "5",
+        ])
+        .unwrap();
+        assert!(cli.is_live());
+        assert_eq!(cli.mount, Mount::from_axes("FRD").unwrap());
+        assert_eq!(cli.protocol, Protocol::Xsens);
+        let turned = DriverCli::try_parse_from([
+            "ins-driver",
+            "--serial",
+            "/dev/ttyUSB0",
+            "--mount",
+            "0,0,-90",
+        ])
+        .unwrap();
+        assert_eq!(
+            turned.mount,
+            Mount::from_rpy_deg([0.0, 0.0, -90.0]).unwrap()
+        );
+        assert_eq!(turned.baud, 115_200);
+        for bad in [
+            &["ins-driver", "--udp", "nowhere"][..],
+            &["ins-driver", "--serial", "/dev/x", "--mount", "FRU"],
+            &["ins-driver", "--serial", "/dev/x", "--imu", "a.csv"],
+            &["ins-driver", "--serial", "/dev/x", "--udp", "127.0.0.1:1"],
+            &["ins-driver", "--udp", "127.0.0.1:1", "--protocol", "nmea"],
+        ] {
+            assert!(DriverCli::try_parse_from(bad).is_err(), "{bad:?}");
+        }
+        assert!(!DriverCli::try_parse_from(["ins-driver"]).unwrap().is_live());
     }
 }

@@ -73,6 +73,10 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
                         a.extend(["--imu-format".into(), f.clone()]);
                     }
                 }
+                SourcePlan::Live(live) => {
+                    let report = crate::live::report_path(&rt.domain);
+                    a.extend(crate::live::driver_args(live, &report));
+                }
             }
             if let Some(b) = &plan.baro {
                 a.extend(["--baro".into(), b.display().to_string()]);
@@ -107,7 +111,7 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
                 "--imu-timeout-ms".into(),
                 plan.mode_plan.imu_stopped_ms.to_string(),
             ]);
-            if plan.speed.is_none() {
+            if plan.speed.is_none() && !plan.source.is_live() {
                 // As fast as possible, samples wait in the queues by design.
                 a.extend(["--latency-limit-ms".into(), "0".into()]);
             }
