@@ -44,7 +44,7 @@ enum Command {
     /// Run the system from a launch file (default: the built-in launch/default.toml, a
     /// simulated navigation-grade IMU on a stationary base: alignment, then navigation).
     #[command(after_help = commands::run::EXAMPLES)]
-    Run(commands::run::RunArgs),
+    Run(commands::run::RunCommand),
     /// Replay a recording (`ins run --record FILE.mcap`): its raw inputs through the pipeline
     /// with the recorded plan; the same solution.csv, byte for byte.
     #[command(after_help = commands::replay::EXAMPLES)]
@@ -176,5 +176,19 @@ fn main() -> ExitCode {
             eprintln!("ins: error: {}", e.message);
             ExitCode::from(e.status)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Cli;
+    use clap::CommandFactory;
+
+    /// Every subcommand's options are consistent: no long name used twice (the options of
+    /// `ins run` are flattened into `ins soak`, which has a `--report` of its own), every
+    /// `requires`/`conflicts_with` names an existing option.
+    #[test]
+    fn the_command_line_is_consistent() {
+        Cli::command().debug_assert();
     }
 }

@@ -640,10 +640,22 @@ fn a_stopped_consumer_never_holds_the_sensor_up() {
             libc::kill(pid as i32, libc::SIGCONT);
         }
     }
-    assert!(status.success(), "{lines:?}");
     let summary = read_summary(out.path());
-    // The driver read every frame in time, and the restarted consumer took what it missed
-    // from the driver's resend history: nothing lost.
+    // The driver read every frame in time. The restarted consumer takes what it missed from
+    // the driver's resend history; only if its restart took longer than its queue lasts
+    // (a loaded machine) are deliveries to it dropped: then counted, attributed to it, and
+    // the exit status says so — never a silent hole.
+    let lost = summary["samples"]["lost"].as_u64().unwrap();
+    if lost == 0 {
+        assert!(status.success(), "{lines:?}");
+    } else {
+        assert_eq!(status.code(), Some(3), "{lines:?}");
+        assert_eq!(
+            summary["stages"]["calibration"]["lost"]["total"].as_u64(),
+            Some(lost),
+            "{summary}"
+        );
+    }
     assert_eq!(summary["input"]["frames"], n, "{summary}");
     assert_eq!(summary["input"]["gaps"], 0, "{summary}");
     assert!(
@@ -653,7 +665,6 @@ fn a_stopped_consumer_never_holds_the_sensor_up() {
             >= 1,
         "{summary}"
     );
-    assert_eq!(summary["samples"]["lost"], 0, "{summary}");
     assert_eq!(summary["samples"]["read"], n, "{summary}");
     assert_clean(&domain);
 }

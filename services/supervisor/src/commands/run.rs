@@ -99,9 +99,6 @@ pub struct RunArgs {
     /// Write DIR/solution.csv and DIR/summary.json.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
-    /// Also write DIR/report.html and the plots as PNG files at the end (needs --out).
-    #[arg(long, requires = "out")]
-    pub report: bool,
     /// Run in this domain (default: the launch file's `runtime.domain`, `auto`: one per run),
     /// to watch it with `ins status --domain NAME` and the other introspection commands.
     #[arg(long, value_name = "NAME", conflicts_with = "resume")]
@@ -116,6 +113,17 @@ pub struct RunArgs {
     /// and channels Foxglove and Lichtblick show (map, pose, plots).
     #[arg(long, value_name = "FILE.mcap", conflicts_with_all = ["resume", "in_process"])]
     pub record: Option<PathBuf>,
+}
+
+/// `ins run`: the scenario options (shared with `ins soak`) and what only a single run takes.
+#[derive(Debug, Args)]
+pub struct RunCommand {
+    /// The run's options.
+    #[command(flatten)]
+    pub args: RunArgs,
+    /// Also write DIR/report.html and the plots as PNG files at the end (needs --out).
+    #[arg(long, requires = "out")]
+    pub report: bool,
 }
 
 impl RunArgs {
@@ -198,7 +206,8 @@ fn absolute(p: &Path) -> String {
 }
 
 /// Runs `ins run`.
-pub fn run(args: RunArgs) -> Result<(), crate::Failure> {
+pub fn run(command: RunCommand) -> Result<(), crate::Failure> {
+    let RunCommand { args, report } = command;
     if let Some(dir) = &args.resume {
         return resume(dir);
     }
@@ -307,7 +316,7 @@ pub fn run(args: RunArgs) -> Result<(), crate::Failure> {
         resume: None,
     };
     let result = start(&plan, &opts);
-    if args.report
+    if report
         && let Some(dir) = &plan.output_dir
         && dir.join("solution.csv").is_file()
     {
