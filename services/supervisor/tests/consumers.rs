@@ -124,5 +124,16 @@ fn the_python_reader_reads_the_solutions_of_solution_csv() {
     let first_lat = nav_rows[0].split(',').nth(1).unwrap();
     let last_lat = nav_rows.last().unwrap().split(',').nth(1).unwrap();
     assert_ne!(first_lat, last_lat);
+    // The Python reader is not one of the run's processes: what its node leaves when it exits
+    // (iceoryx2's global management segment of the domain) goes with the next `ins` command
+    // once the domain is idle. Bounded: `ins clean` until nothing is left, at most 10 s.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while !ins_runtime::cleanup::leftover_files(&domain).is_empty()
+        && std::time::Instant::now() < deadline
+    {
+        let o = Command::new(INS).arg("clean").output().unwrap();
+        assert!(o.status.success(), "ins clean failed");
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
     assert_clean(&domain);
 }
