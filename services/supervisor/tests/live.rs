@@ -300,6 +300,57 @@ fn pty_with_garbage_a_bad_frame_and_a_split_frame_navigates_as_the_replay_of_its
 }
 
 /// A UDP port free on the loopback now.
+/// A run on live UDP input, its driver streaming: the frames of `n` samples at `rate` Hz of a
+/// road drive for the test to send, the run's domain, output folder and address.
+struct LiveUdp {
+    frames: Vec<Vec<u8>>,
+    domain: ins_runtime::Domain,
+    _guard: DomainGuard,
+    out: tempfile::TempDir,
+    addr: String,
+    p: Proc,
+}
+
+impl LiveUdp {
+    fn start(name: &str, rate: f64, n: u64) -> LiveUdp {
+        let recs = drive(rate, n);
+        let mut enc = Encoder::new(Format::Float32, Mount::default(), rate);
+        let frames: Vec<Vec<u8>> = recs.iter().map(|r| enc.frame(r)).collect();
+        let domain = unique_domain(name);
+        let guard = DomainGuard(domain.clone());
+        let out = tempfile::tempdir().unwrap();
+        let addr = format!("127.0.0.1:{}", free_udp_port());
+        let out_s = out.path().display().to_string();
+        let rate_s = format!("{rate}");
+        let mut args: Vec<String> = [
+            "run",
+            "--udp",
+            &addr,
+            "--protocol",
+            "xsens",
+            "--rate-hz",
+            &rate_s,
+            "--out",
+            &out_s,
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        args.extend(site_args());
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let p = Proc::spawn("ins", ins(&domain, &args));
+        wait_driver_running(&domain, Duration::from_secs(60));
+        LiveUdp {
+            frames,
+            domain,
+            _guard: guard,
+            out,
+            addr,
+            p,
+        }
+    }
+}
+
 fn free_udp_port() -> u16 {
     let s = UdpSocket::bind("127.0.0.1:0").unwrap();
     s.local_addr().unwrap().port()
@@ -431,32 +482,14 @@ fn cpu_s(pid: u32) -> f64 {
 fn measure_400_hz_live_input() {
     let rate = 400.0;
     let n = 12_000u64;
-    let recs = drive(rate, n);
-    let mut enc = Encoder::new(Format::Float32, Mount::default(), rate);
-    let frames: Vec<Vec<u8>> = recs.iter().map(|r| enc.frame(r)).collect();
-    let domain = unique_domain("live400");
-    let _g = DomainGuard(domain.clone());
-    let out = tempfile::tempdir().unwrap();
-    let addr = format!("127.0.0.1:{}", free_udp_port());
-    let out_s = out.path().display().to_string();
-    let mut args: Vec<String> = [
-        "run",
-        "--udp",
-        &addr,
-        "--protocol",
-        "xsens",
-        "--rate-hz",
-        "400",
-        "--out",
-        &out_s,
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    args.extend(site_args());
-    let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let mut p = Proc::spawn("ins", ins(&domain, &args));
-    wait_driver_running(&domain, Duration::from_secs(60));
+    let LiveUdp {
+        frames,
+        domain,
+        _guard,
+        out,
+        addr,
+        mut p,
+    } = LiveUdp::start("live400", rate, n);
     let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
     let start = Instant::now();
     let mut pids: Vec<(u32, String)> = Vec::new();
@@ -505,32 +538,14 @@ fn measure_400_hz_live_input() {
 fn a_killed_live_driver_is_restarted_and_what_came_meanwhile_is_lost_and_counted() {
     let rate = 200.0;
     let n = 1600u64;
-    let recs = drive(rate, n);
-    let mut enc = Encoder::new(Format::Float32, Mount::default(), rate);
-    let frames: Vec<Vec<u8>> = recs.iter().map(|r| enc.frame(r)).collect();
-    let domain = unique_domain("livekill");
-    let _g = DomainGuard(domain.clone());
-    let out = tempfile::tempdir().unwrap();
-    let addr = format!("127.0.0.1:{}", free_udp_port());
-    let out_s = out.path().display().to_string();
-    let mut args: Vec<String> = [
-        "run",
-        "--udp",
-        &addr,
-        "--protocol",
-        "xsens",
-        "--rate-hz",
-        "200",
-        "--out",
-        &out_s,
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    args.extend(site_args());
-    let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let mut p = Proc::spawn("ins", ins(&domain, &args));
-    wait_driver_running(&domain, Duration::from_secs(60));
+    let LiveUdp {
+        frames,
+        domain,
+        _guard,
+        out,
+        addr,
+        mut p,
+    } = LiveUdp::start("livekill", rate, n);
     let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
     let start = Instant::now();
     for (k, f) in frames.iter().enumerate() {
@@ -585,32 +600,14 @@ fn a_killed_live_driver_is_restarted_and_what_came_meanwhile_is_lost_and_counted
 fn a_stopped_consumer_never_holds_the_sensor_up() {
     let rate = 200.0;
     let n = 2000u64;
-    let recs = drive(rate, n);
-    let mut enc = Encoder::new(Format::Float32, Mount::default(), rate);
-    let frames: Vec<Vec<u8>> = recs.iter().map(|r| enc.frame(r)).collect();
-    let domain = unique_domain("livestop");
-    let _g = DomainGuard(domain.clone());
-    let out = tempfile::tempdir().unwrap();
-    let addr = format!("127.0.0.1:{}", free_udp_port());
-    let out_s = out.path().display().to_string();
-    let mut args: Vec<String> = [
-        "run",
-        "--udp",
-        &addr,
-        "--protocol",
-        "xsens",
-        "--rate-hz",
-        "200",
-        "--out",
-        &out_s,
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    args.extend(site_args());
-    let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let mut p = Proc::spawn("ins", ins(&domain, &args));
-    wait_driver_running(&domain, Duration::from_secs(60));
+    let LiveUdp {
+        frames,
+        domain,
+        _guard,
+        out,
+        addr,
+        mut p,
+    } = LiveUdp::start("livestop", rate, n);
     let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
     let start = Instant::now();
     let mut stopped = None;
