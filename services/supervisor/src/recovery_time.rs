@@ -1,7 +1,7 @@
 //! How long the navigation output paused for each death of a stage: from the moment the
 //! supervisor saw the stage end to the first navigation solution beyond the last one before
-//! it (the first sample the restarted pipeline adds). Reported in the log and in the summary
-//! (`stages.NAME.recovery_ms`).
+//! it (the first sample the restarted pipeline adds), for deaths while navigating. Reported in
+//! the log and in the summary (`stages.NAME.recovery_ms`).
 
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -10,13 +10,13 @@ use std::time::Instant;
 #[derive(Debug, Default)]
 pub struct RecoveryTimer {
     /// Stage → (when its end was seen, the last navigated sample then).
-    pending: BTreeMap<String, (Instant, Option<u64>)>,
+    pending: BTreeMap<String, (Instant, u64)>,
     done: BTreeMap<String, Vec<f64>>,
 }
 
 impl RecoveryTimer {
     /// A stage ended and will be restarted; `last_seq` is the last solution written.
-    pub fn died(&mut self, stage: &str, at: Instant, last_seq: Option<u64>) {
+    pub fn died(&mut self, stage: &str, at: Instant, last_seq: u64) {
         // A second death before the first recovered counts from the first.
         self.pending
             .entry(stage.to_string())
@@ -28,7 +28,7 @@ impl RecoveryTimer {
     pub fn solution(&mut self, seq: u64, at: Instant) -> Vec<(String, f64)> {
         let mut recovered = Vec::new();
         self.pending.retain(|stage, (died, last)| {
-            if last.is_some_and(|l| seq <= l) {
+            if seq <= *last {
                 return true;
             }
             let ms = at.saturating_duration_since(*died).as_secs_f64() * 1e3;
@@ -56,7 +56,7 @@ mod tests {
     fn a_recovery_ends_with_the_first_new_sample_only() {
         let t0 = Instant::now();
         let mut r = RecoveryTimer::default();
-        r.died("navigation", t0, Some(100));
+        r.died("navigation", t0, 100);
         // Republished solutions up to the last one before the death do not end it.
         assert!(r.solution(99, t0 + Duration::from_millis(5)).is_empty());
         assert!(r.solution(100, t0 + Duration::from_millis(6)).is_empty());
@@ -65,16 +65,5 @@ mod tests {
         assert!((got[0].1 - 40.0).abs() < 1e-9);
         assert_eq!(r.of("navigation").len(), 1);
         assert!(r.solution(102, t0 + Duration::from_millis(45)).is_empty());
-    }
-
-    #[test]
-    fn a_death_before_any_solution_ends_with_the_first_one() {
-        let t0 = Instant::now();
-        let mut r = RecoveryTimer::default();
-        r.died("calibration", t0, None);
-        r.died("calibration", t0 + Duration::from_millis(10), None);
-        let got = r.solution(0, t0 + Duration::from_millis(20));
-        assert!((got[0].1 - 20.0).abs() < 1e-9);
-        assert!(r.of("driver").is_empty());
     }
 }

@@ -27,7 +27,8 @@ pub struct StageRecord {
     pub exit: Option<String>,
     /// Restarts done.
     pub restarts: u32,
-    /// For each of its deaths, the pause of the navigation output [ms] (README "Recovery").
+    /// For each of its deaths while navigating, the pause of the navigation output [ms]
+    /// (README "Recovery").
     pub recovery_ms: Vec<f64>,
     /// Its last heartbeat.
     pub heartbeat: Option<Heartbeat>,

@@ -341,14 +341,7 @@ fn a_killed_recording_is_readable_up_to_its_last_flush_and_replays_that_far() {
     // Beyond a flush (once a second) after 4 s.
     std::thread::sleep(Duration::from_millis(1500));
     p.kill();
-    let deadline = std::time::Instant::now() + Duration::from_secs(30);
-    while !orphans(&domain).is_empty() {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "stages outlived the supervisor"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_stages_gone(&domain, Duration::from_secs(30));
     let bytes = std::fs::read(&rec).unwrap();
     // No summary: the crate's reader, summary-less, on the raw bytes.
     assert!(mcap::Summary::read(&bytes).is_err() || mcap::Summary::read(&bytes).unwrap().is_none());

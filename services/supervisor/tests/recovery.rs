@@ -47,8 +47,8 @@ fn assert_identical(domain: &ins_runtime::Domain, out: &Path, mut p: Proc, stage
             restarts >= *kills,
             "{stage}: {restarts} restarts for {kills} kills"
         );
-        // Each death's pause of the output is measured (deaths before the output resumed
-        // count as one).
+        // Each death while navigating has its pause of the output measured (deaths before the
+        // output resumed count as one; those during the alignment are not timed).
         let pauses = summary["stages"][stage]["recovery_ms"].as_array().unwrap();
         assert!(
             !pauses.is_empty() && pauses.len() as u64 <= restarts,
@@ -188,14 +188,7 @@ fn a_killed_supervisor_is_resumed_and_the_file_ends_identical() {
     std::thread::sleep(Duration::from_millis(1500));
     p.kill();
     // The stages follow their supervisor (PDEATHSIG).
-    let deadline = std::time::Instant::now() + Duration::from_secs(30);
-    while !orphans(&domain).is_empty() {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "stages outlived the supervisor"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_stages_gone(&domain, Duration::from_secs(30));
     let state = out.path().join("state/resume.state");
     assert!(state.is_file(), "no persisted cut");
 

@@ -82,46 +82,6 @@ impl Port {
     }
 }
 
-/// The decoder's counters as the checkpoint keeps them.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-struct CounterState {
-    frames: u64,
-    checksum_errors: u64,
-    resyncs: u64,
-    bytes_skipped: u64,
-    gaps: u64,
-    invalid: u64,
-    other_messages: u64,
-}
-
-impl From<Counters> for CounterState {
-    fn from(c: Counters) -> Self {
-        CounterState {
-            frames: c.frames,
-            checksum_errors: c.checksum_errors,
-            resyncs: c.resyncs,
-            bytes_skipped: c.bytes_skipped,
-            gaps: c.gaps,
-            invalid: c.invalid,
-            other_messages: c.other_messages,
-        }
-    }
-}
-
-impl From<CounterState> for Counters {
-    fn from(c: CounterState) -> Self {
-        Counters {
-            frames: c.frames,
-            checksum_errors: c.checksum_errors,
-            resyncs: c.resyncs,
-            bytes_skipped: c.bytes_skipped,
-            gaps: c.gaps,
-            invalid: c.invalid,
-            other_messages: c.other_messages,
-        }
-    }
-}
-
 /// The live driver's checkpoint: where the stream and the sensor stood.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 struct LiveState {
@@ -134,7 +94,7 @@ struct LiveState {
     last_counter: Option<u16>,
     last_time_fine: Option<u32>,
     sampled: bool,
-    counters: CounterState,
+    counters: Counters,
 }
 
 /// The input report: the decoder's counters as JSON.
@@ -186,7 +146,7 @@ impl Live<'_> {
             last_counter: point.and_then(|p| p.counter),
             last_time_fine: point.and_then(|p| p.time_fine),
             sampled: point.is_some(),
-            counters: self.decoder.counters().into(),
+            counters: self.decoder.counters(),
         }
     }
 
@@ -278,7 +238,7 @@ pub(super) fn run(
                 t_ns: s.last_t_ns,
                 counter: s.last_counter,
                 time_fine: s.last_time_fine,
-                counters: s.counters.into(),
+                counters: s.counters,
             },
         ),
         _ => Decoder::new(config),

@@ -85,8 +85,8 @@ pub mod data_id {
 /// StatusWord bits 8–13: clipping of the accelerometer (x, y, z) and gyro (x, y, z).
 pub const STATUS_CLIP_MASK: u32 = 0x3F00;
 
-/// What the decoder counted.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+/// What the decoder counted (serializable: a live driver's checkpoint keeps it).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Counters {
     /// Valid MTData2 frames decoded into a record.
     pub frames: u64,

@@ -656,9 +656,10 @@ impl<'a> Supervisor<'a> {
                     restart_in,
                 } => {
                     self.carry(&name);
-                    if restart_in.is_some() {
-                        let last = self.navigation.last.map(|n| n.header.imu_seq);
-                        self.recovery.died(&name, Instant::now(), last);
+                    // Timed while navigating: before, nothing is waiting for a solution.
+                    if let (Some(_), Some(last)) = (restart_in, self.navigation.last) {
+                        self.recovery
+                            .died(&name, Instant::now(), last.header.imu_seq);
                     }
                     if !success && restart_in.is_none() {
                         // Its node is dead and nothing will take its place: remove it now.

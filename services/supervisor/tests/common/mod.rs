@@ -79,6 +79,19 @@ pub fn orphans(domain: &ins_runtime::Domain) -> Vec<String> {
         .collect()
 }
 
+/// Waits (bounded) until the stages of a killed supervisor have followed it (PDEATHSIG).
+pub fn wait_stages_gone(domain: &ins_runtime::Domain, timeout: std::time::Duration) {
+    let deadline = std::time::Instant::now() + timeout;
+    while !orphans(domain).is_empty() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "stages outlived the supervisor: {:?}",
+            orphans(domain)
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
+
 /// No process, no shared memory and no iceoryx2 folder of the domain is left.
 pub fn assert_clean(domain: &ins_runtime::Domain) {
     let left = orphans(domain);
