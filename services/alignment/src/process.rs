@@ -89,6 +89,10 @@ pub struct Cli {
     pub stage: StageArgs,
 }
 
+/// Reports published between wake-ups of the subscribers within one pass over the ring: far
+/// fewer than a subscriber buffer (512), so a consumer is always woken before its queue fills.
+const WAKE_EVERY: u32 = 64;
+
 /// Samples taken from shared memory ahead of the alignment at most.
 const INPUT_HIGH_WATER: usize = 256;
 
@@ -178,6 +182,7 @@ impl Worker {
         main: &Input<CorrectedImuTopic>,
         out: &Output<AlignmentTopic>,
     ) -> Result<Option<Header>, BoxError> {
+        let mut unwoken = 0u32;
         while let Some(&s) = self.ring.front() {
             let o = self.logic.take(&s);
             if o.taken == Taken::Hold {
@@ -194,7 +199,14 @@ impl Worker {
                 self.checkpoint(stage, main, &s.header);
             }
             match o.taken {
-                Taken::Report(r) => out.publish(r)?,
+                Taken::Report(r) => {
+                    out.publish_without_wake(r)?;
+                    unwoken += 1;
+                    if unwoken >= WAKE_EVERY {
+                        out.wake()?;
+                        unwoken = 0;
+                    }
+                }
                 Taken::Skipped => {}
                 Taken::Excluded { first } => {
                     stage.count_error();
@@ -213,6 +225,9 @@ impl Worker {
                 }
                 Taken::Hold => unreachable!("held samples stay in the ring"),
             }
+        }
+        if unwoken > 0 {
+            out.wake()?;
         }
         Ok(None)
     }

@@ -53,7 +53,7 @@ The frame rate ω_in^n of sample k comes from the navigation solution of sample 
 increments; the stage waits for it, so the result does not depend on timing. After every \
 checkpoint cut it publishes its whole state (ins/v1/supervisor/checkpoint); started with \
 --restore it resumes exactly there.\n\nExample:\n  \
-ins-attitude --domain lab --feedback-lag 16 --mechanization wander\n\n\
+ins-attitude --domain lab --feedback-lag 64 --mechanization wander\n\n\
 Exit status: 0 end of stream or SIGINT/SIGTERM, 1 set-up or runtime error, 2 bad arguments."
 )]
 pub struct Cli {
@@ -61,8 +61,9 @@ pub struct Cli {
     #[command(flatten)]
     pub stage: StageArgs,
     /// Frame-rate feedback lag L [samples] (1 ..= 64, bounded by the checkpoint's size):
-    /// sample k uses the solution of k − L. ins-navigation's --republish must be ≥ L.
-    #[arg(long, default_value_t = 16,
+    /// sample k uses the solution of k − L. ins-navigation's --republish must be ≥ L. The
+    /// default is the largest: a replay at full speed waits for navigation once per L samples.
+    #[arg(long, default_value_t = MAX_FEEDBACK_LAG as u64,
           value_parser = clap::value_parser!(u64).range(1..=MAX_FEEDBACK_LAG as u64))]
     pub feedback_lag: u64,
     /// Mechanization frame (must match ins-navigation).

@@ -66,7 +66,7 @@ impl Default for AttitudeOptions {
                 coning: ins_navmath::ConingOrder::ThreeSample,
                 ..StrapdownConfig::default()
             },
-            feedback_lag: 16,
+            feedback_lag: MAX_FEEDBACK_LAG,
             buffer_capacity: 16384,
             running_capacity: 1024,
         }

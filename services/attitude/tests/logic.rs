@@ -86,7 +86,10 @@ fn navigate(nav: &mut NavigationStage, samples: &[AttitudeSample]) -> Vec<NavSol
 
 #[test]
 fn buffers_until_the_navigate_command_and_starts_exactly_at_its_sample() {
-    let mut att = AttitudeStage::new(AttitudeOptions::default());
+    let mut att = AttitudeStage::new(AttitudeOptions {
+        feedback_lag: 16,
+        ..AttitudeOptions::default()
+    });
     for k in 0..40 {
         att.push_imu(imu(k));
     }

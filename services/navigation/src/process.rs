@@ -53,7 +53,7 @@ pub struct Cli {
     pub aiding_timeout_s: f64,
     /// Solutions kept in the checkpoint and re-published first by a restored stage (0 ..= 64):
     /// after a restart of all stages the attitude stage needs the last L of them again, so it
-    /// must be ≥ ins-attitude's --feedback-lag L (default 16).
+    /// must be ≥ ins-attitude's --feedback-lag L (default 64).
     #[arg(long, default_value_t = MAX_REPUBLISH as u64,
           value_parser = clap::value_parser!(u64).range(0..=MAX_REPUBLISH as u64))]
     pub republish: u64,

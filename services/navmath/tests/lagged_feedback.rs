@@ -24,7 +24,8 @@ use ins_navmath::{
 
 const DT: f64 = 0.005;
 const N: usize = 360_000; // 30 min at 200 Hz
-const LAG: usize = 16;
+/// The attitude stage's default lag (its largest).
+const LAG: usize = 64;
 
 struct Errors {
     max_horizontal: f64,
@@ -154,7 +155,7 @@ fn states_are_plain_f64_data() {
 }
 
 #[test]
-fn road_vehicle_with_feedback_lag_16_stays_below_1_m() {
+fn road_vehicle_with_feedback_lag_64_stays_below_1_m() {
     let ell = Ellipsoid::WGS84;
     let traj = RoadVehicle::standard(
         ell,
@@ -182,7 +183,7 @@ fn road_vehicle_with_feedback_lag_16_stays_below_1_m() {
 }
 
 #[test]
-fn polar_flight_with_feedback_lag_16_stays_below_10_m() {
+fn polar_flight_with_feedback_lag_64_stays_below_10_m() {
     let ell = Ellipsoid::WGS84;
     for (lon_deg, north, baro) in [(30.0f64, true, true), (-123.0, false, false)] {
         let traj = PolarFlight {

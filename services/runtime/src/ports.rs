@@ -152,10 +152,25 @@ fn explain_open_error(e: OoCErr, fingerprint: &str) -> String {
     }
 }
 
-/// Retries of a full subscriber spent yielding before each retry sleeps [`BACKPRESSURE_NAP`].
-const SPIN_RETRIES: u64 = 8;
-/// Sleep between retries of a full subscriber: a queue of 512 samples drains for far longer.
+/// Retries of a full subscriber spent yielding before the retries sleep.
+const SPIN_RETRIES: u64 = 2;
+/// First sleep between retries of a full subscriber; it doubles with every retry up to
+/// [`BACKPRESSURE_NAP_MAX`]. A full queue of 512 samples takes longer to drain than the
+/// longest nap at the rates a stage keeps up with, so the consumer does not wait for this
+/// publisher, and a blocked publisher leaves the CPU to the consumer it waits for.
 const BACKPRESSURE_NAP: Duration = Duration::from_micros(50);
+/// Longest sleep between retries of a full subscriber.
+const BACKPRESSURE_NAP_MAX: Duration = Duration::from_millis(1);
+
+/// The sleep before retry `retries` of a full subscriber (none while spinning).
+fn backpressure_nap(retries: u64) -> Option<Duration> {
+    let naps = retries.checked_sub(SPIN_RETRIES)?;
+    Some(
+        BACKPRESSURE_NAP
+            .saturating_mul(1u32 << naps.min(16))
+            .min(BACKPRESSURE_NAP_MAX),
+    )
+}
 
 /// Sends of one sample again after an interrupted wait, at most.
 const SEND_RETRIES: u32 = 100;
@@ -250,11 +265,11 @@ impl<T: Topic> Output<T> {
                             handler_shared.blocked_since_ns.store(0, Ordering::Relaxed);
                             BackpressureAction::DiscardData
                         } else {
-                            if info.retries >= SPIN_RETRIES {
+                            if let Some(nap) = backpressure_nap(info.retries) {
                                 // iceoryx2 would yield ten thousand times before it sleeps:
                                 // on two cores that steals the time of the very consumer
-                                // this publisher waits for. A short sleep lets it run.
-                                std::thread::sleep(BACKPRESSURE_NAP);
+                                // this publisher waits for. A sleep lets it run.
+                                std::thread::sleep(nap);
                             }
                             if info.retries == 0
                                 || handler_shared.blocked_since_ns.load(Ordering::Relaxed) == 0
