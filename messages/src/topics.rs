@@ -45,6 +45,11 @@ pub enum Order {
 /// its upstream to resume at its checkpoint (README "Recovery").
 pub const RESEND_HISTORY: usize = 4096;
 
+/// Items per shared-memory sample on a data service at most ([`TopicSpec::batch`]): a replay
+/// at full speed pays one loan, send, receive and release for this many items; a paced or
+/// live stream sends one item per sample.
+pub const DATA_BATCH: usize = 8;
+
 /// Static description of one service.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct TopicSpec {
@@ -67,6 +72,10 @@ pub struct TopicSpec {
     pub max_nodes: usize,
     /// Delivery a publisher uses unless configured otherwise.
     pub default_delivery: Delivery,
+    /// Items one shared-memory sample carries at most (the payload is a slice `[T]`): a
+    /// publisher gathers what it publishes between two wake-ups of its subscribers up to this
+    /// many. 1 for control services, whose history must be one item each.
+    pub batch: usize,
 }
 
 impl TopicSpec {
@@ -82,7 +91,7 @@ impl TopicSpec {
 }
 
 /// A service: its payload type and its spec.
-pub trait Topic {
+pub trait Topic: 'static {
     /// The sample type carried.
     type Payload: ZeroCopySend + Layout + Stamped + Copy + Debug + Default + 'static;
     /// Name and limits.
@@ -101,6 +110,7 @@ const fn data_spec(topic: &'static str) -> TopicSpec {
         max_subscribers: 8,
         max_nodes: 20,
         default_delivery: Delivery::Lossless,
+        batch: DATA_BATCH,
     }
 }
 
@@ -116,6 +126,7 @@ const fn control_spec(topic: &'static str, history: usize, buffer: usize) -> Top
         max_subscribers: 8,
         max_nodes: 20,
         default_delivery: Delivery::Lossless,
+        batch: 1,
     }
 }
 

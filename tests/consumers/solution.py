@@ -175,7 +175,8 @@ def open_solution_service(node, deadline):
         try:
             return (
                 node.service_builder(name)
-                .publish_subscribe(NavSolution)
+                # One sample carries a batch of solutions (up to 8, `TopicSpec::batch`).
+                .publish_subscribe(iox2.Slice[NavSolution])
                 .enable_safe_overflow(False)
                 .history_size(4096)
                 .subscriber_max_buffer_size(4096)
@@ -192,6 +193,25 @@ def open_solution_service(node, deadline):
                     "that domain alive, with the same INS_IOX2_ROOT and user?)" % (e,)
                 )
             time.sleep(0.01)
+
+
+# Solutions one sample carries at most (`TopicSpec::batch` of a data service).
+MAX_BATCH = 8
+
+
+def batch_of(sample):
+    """The solutions of one sample, copied out of shared memory, in order."""
+    payload = sample.payload()
+    n = payload.len()
+    # iceoryx2 0.10's Python binding gives a slice's length in bytes: more than a batch holds.
+    if n > MAX_BATCH:
+        n //= ctypes.sizeof(NavSolution)
+    base = payload.as_ptr()
+    size = ctypes.sizeof(NavSolution)
+    return [
+        NavSolution.from_buffer_copy(NavSolution.from_address(base + i * size))
+        for i in range(n)
+    ]
 
 
 def main():
@@ -226,14 +246,20 @@ def main():
                     raise SystemExit("solution.py: no solution for %.0f s" % args.timeout)
                 node.wait(cycle)
                 continue
-            n = NavSolution.from_buffer_copy(sample.payload().contents)
+            solutions = batch_of(sample)
             sample.delete()
             last_sample = time.monotonic()
-            if n.header.flags & HEADER_END_OF_STREAM:
-                break
-            out.write(row(n) + "\n")
-            read += 1
-            if args.count and read >= args.count:
+            done = False
+            for n in solutions:
+                if n.header.flags & HEADER_END_OF_STREAM:
+                    done = True
+                    break
+                out.write(row(n) + "\n")
+                read += 1
+                if args.count and read >= args.count:
+                    done = True
+                    break
+            if done:
                 break
     except KeyboardInterrupt:
         pass

@@ -46,6 +46,11 @@ pub struct StageArgs {
     /// `runtime.mlock`); where the system refuses, a warning says which limit to raise.
     #[arg(long)]
     pub mlock: bool,
+    /// Once finished, keep the outputs (and their resend history) until SIGTERM/SIGINT instead
+    /// of exiting: a consumer restarted near the end of a run still finds what it must take
+    /// again. The supervisor starts every stage so and stops them once the run is done.
+    #[arg(long)]
+    pub linger: bool,
 }
 
 impl StageArgs {
@@ -65,6 +70,7 @@ impl StageArgs {
         options.restore = self.restore.clone();
         options.successor = self.successor || self.restore.is_some();
         options.consumers = self.consumers.clone();
+        options.linger = self.linger;
         options
     }
 }

@@ -28,7 +28,9 @@ use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateE
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use ins_messages::layout::Layout;
 use ins_messages::topics::topic_number;
-use ins_messages::{Delivery, Header, Order, StageId, Stamped, Topic};
+use ins_messages::{
+    Delivery, HEADER_CUT, HEADER_END_OF_STREAM, Header, Order, StageId, Stamped, Topic,
+};
 
 use crate::clock::mono_ns;
 use crate::error::{PublishError, ReceiveError, SetupError};
@@ -46,7 +48,7 @@ pub const TOOL_PORT_PREFIX: &str = "ins.tool";
 
 /// Whether the subscriber with port id `receiver` on `service` is a tool's (named with
 /// [`TOOL_PORT_PREFIX`]).
-fn is_tool_subscriber<P>(service: &PubSubFactory<Svc, P, ()>, receiver: u128) -> bool
+fn is_tool_subscriber<P>(service: &PubSubFactory<Svc, [P], ()>, receiver: u128) -> bool
 where
     P: iceoryx2::prelude::ZeroCopySend + core::fmt::Debug,
 {
@@ -64,7 +66,7 @@ where
 
 /// The data service of a topic and its wake-up event service.
 pub(crate) type TopicServices<T> = (
-    PubSubFactory<Svc, <T as Topic>::Payload, ()>,
+    PubSubFactory<Svc, [<T as Topic>::Payload], ()>,
     iceoryx2::service::port_factory::event::PortFactory<Svc>,
 );
 
@@ -93,7 +95,7 @@ pub(crate) fn open_topic<T: Topic>(
         .map_err(|e| service_err(format!("attribute: {e:?}")))?;
     let data = node
         .service_builder(&service_name)
-        .publish_subscribe::<T::Payload>()
+        .publish_subscribe::<[T::Payload]>()
         .enable_safe_overflow(false)
         .history_size(spec.history)
         .subscriber_max_buffer_size(spec.max_subscriber_buffer)
@@ -155,9 +157,8 @@ fn explain_open_error(e: OoCErr, fingerprint: &str) -> String {
 /// Retries of a full subscriber spent yielding before the retries sleep.
 const SPIN_RETRIES: u64 = 2;
 /// First sleep between retries of a full subscriber; it doubles with every retry up to
-/// [`BACKPRESSURE_NAP_MAX`]. A full queue of 512 samples takes longer to drain than the
-/// longest nap at the rates a stage keeps up with, so the consumer does not wait for this
-/// publisher, and a blocked publisher leaves the CPU to the consumer it waits for.
+/// [`BACKPRESSURE_NAP_MAX`]. A full queue of 512 samples of up to 16 items each takes far
+/// longer to drain than the longest nap, so the consumer never waits for this publisher.
 const BACKPRESSURE_NAP: Duration = Duration::from_micros(50);
 /// Longest sleep between retries of a full subscriber.
 const BACKPRESSURE_NAP_MAX: Duration = Duration::from_millis(1);
@@ -188,15 +189,105 @@ struct Receiver {
     tool: bool,
 }
 
+/// Items one sample carries at most on a data service (see [`TopicSpec::batch`]).
+fn max_batch<T: Topic>() -> usize {
+    T::SPEC.batch.max(1)
+}
+
+/// What [`Stage`](crate::Stage) flushes before it publishes a checkpoint: every sample a
+/// checkpoint counts as published is in shared memory before the checkpoint is.
+pub(crate) trait Flush {
+    /// Sends what is batched.
+    fn flush(&self) -> Result<(), PublishError>;
+}
+
+/// The sending half of an output: the publisher and the items not yet sent.
+struct Sender<T: Topic> {
+    publisher: Publisher<Svc, [T::Payload], ()>,
+    name: String,
+    shared: Arc<Shared>,
+    /// Items taken by [`Output::publish_without_wake`] and not yet sent: at most
+    /// [`max_batch`], sent as one sample when full, at a wake-up, before a checkpoint, with a
+    /// sample that ends a stream or is flagged `HEADER_CUT`, and when the output is dropped.
+    batch: RefCell<Vec<T::Payload>>,
+    /// Items in the sample being sent, for the back-pressure handler's counts.
+    sending: Arc<AtomicU64>,
+}
+
+impl<T: Topic> Flush for Sender<T> {
+    fn flush(&self) -> Result<(), PublishError> {
+        let mut batch = self.batch.borrow_mut();
+        if batch.is_empty() {
+            return Ok(());
+        }
+        self.sending.store(batch.len() as u64, Ordering::Relaxed);
+        let mut attempts = 0;
+        loop {
+            let sample = self.publisher.loan_slice_uninit(batch.len()).map_err(|e| {
+                Shared::add(&self.shared.errors, 1);
+                PublishError::Loan {
+                    service: self.name.clone(),
+                    reason: format!("{e:?}"),
+                }
+            })?;
+            let sent = sample.write_from_slice(&batch).send();
+            // A wait on a full subscriber, if any, is over.
+            self.shared.blocked_since_ns.store(0, Ordering::Relaxed);
+            match sent {
+                Ok(_) => break,
+                // A signal (SIGSTOP/SIGCONT of this process) interrupted the wait on a full
+                // subscriber: the others may have it already. Sent again with the same
+                // numbers: a subscriber that has it drops the repeat (ordered services).
+                Err(iceoryx2::port::SendError::InternalError)
+                    if attempts < SEND_RETRIES && T::SPEC.order != Order::None =>
+                {
+                    attempts += 1;
+                }
+                Err(e) => {
+                    Shared::add(&self.shared.errors, 1);
+                    batch.clear();
+                    return Err(PublishError::Send {
+                        service: self.name.clone(),
+                        reason: format!("{e:?}"),
+                    });
+                }
+            }
+        }
+        Shared::add(&self.shared.published, batch.len() as u64);
+        batch.clear();
+        self.shared.tick();
+        Ok(())
+    }
+}
+
+impl<T: Topic> Drop for Sender<T> {
+    fn drop(&mut self) {
+        // Nothing taken is left behind: a stage that ends without a last wake-up still sends.
+        if !self.batch.get_mut().is_empty()
+            && !std::thread::panicking()
+            && let Err(e) = self.flush()
+        {
+            tracing::error!(service = %self.name, "the last samples were not sent: {e}");
+        }
+    }
+}
+
 /// The sending end of a topic.
+///
+/// On a data service one shared-memory sample carries up to [`TopicSpec::batch`] items
+/// (`[T::Payload]`): [`Output::publish_without_wake`] gathers them and sends a full batch,
+/// [`Output::wake`] sends the rest and wakes the subscribers. A stage that wakes after every
+/// item (a live sensor, real time) sends one item per sample, with no added latency; a replay
+/// at full speed sends full batches, one shared-memory operation for many items.
+///
+/// [`TopicSpec::batch`]: ins_messages::topics::TopicSpec::batch
 pub struct Output<T: Topic> {
-    publisher: Publisher<Svc, T::Payload, ()>,
+    sender: Rc<Sender<T>>,
     notifier: Notifier<Svc>,
-    service: Arc<PubSubFactory<Svc, T::Payload, ()>>,
+    service: Arc<PubSubFactory<Svc, [T::Payload], ()>>,
     name: String,
     stage: StageId,
     seq: Rc<Cell<u64>>,
-    shared: Arc<Shared>,
 }
 
 impl<T: Topic> Output<T> {
@@ -218,8 +309,14 @@ impl<T: Topic> Output<T> {
             service: name.clone(),
             reason,
         };
-        let builder = service.publisher_builder().max_loaned_samples(4);
+        let builder = service
+            .publisher_builder()
+            .max_loaned_samples(4)
+            .initial_max_slice_len(max_batch::<T>())
+            .allocation_strategy(AllocationStrategy::Static);
+        let sending = Arc::new(AtomicU64::new(1));
         let handler_shared = shared.clone();
+        let handler_sending = sending.clone();
         let topic = topic_number(&name);
         let builder = match delivery {
             Delivery::Lossless => {
@@ -261,7 +358,10 @@ impl<T: Topic> Output<T> {
                                      dropping deliveries to it while its queue is full"
                                 );
                             }
-                            handler_shared.undelivered.fetch_add(1, Ordering::Relaxed);
+                            handler_shared.undelivered.fetch_add(
+                                handler_sending.load(Ordering::Relaxed),
+                                Ordering::Relaxed,
+                            );
                             handler_shared.blocked_since_ns.store(0, Ordering::Relaxed);
                             BackpressureAction::DiscardData
                         } else {
@@ -299,7 +399,10 @@ impl<T: Topic> Output<T> {
                             is_tool_subscriber(&handler_service, info.receiver_port_id)
                         });
                         if !tool {
-                            handler_shared.undelivered.fetch_add(1, Ordering::Relaxed);
+                            handler_shared.undelivered.fetch_add(
+                                handler_sending.load(Ordering::Relaxed),
+                                Ordering::Relaxed,
+                            );
                         }
                         BackpressureAction::DiscardData
                     })
@@ -313,13 +416,18 @@ impl<T: Topic> Output<T> {
             .create()
             .map_err(|e| port_err("notifier", format!("{e:?}")))?;
         Ok(Output {
-            publisher,
+            sender: Rc::new(Sender {
+                publisher,
+                name: name.clone(),
+                shared,
+                batch: RefCell::new(Vec::with_capacity(max_batch::<T>())),
+                sending,
+            }),
             notifier,
             service,
             name,
             stage,
             seq: Rc::new(Cell::new(0)),
-            shared,
         })
     }
 
@@ -330,52 +438,30 @@ impl<T: Topic> Output<T> {
         self.wake()
     }
 
-    /// Publishes without waking the subscribers; call [`Output::wake`] after a batch.
+    /// Publishes without waking the subscribers; call [`Output::wake`] after a batch (it also
+    /// sends what is gathered, see the type's docs).
     pub fn publish_without_wake(&self, mut value: T::Payload) -> Result<(), PublishError> {
         let seq = self.seq.get();
         let header = value.header_mut();
         header.stage = self.stage as u16;
         header.stream_seq = seq;
         header.publish_mono_ns = mono_ns();
-        let mut attempts = 0;
-        loop {
-            let sample = self.publisher.loan_uninit().map_err(|e| {
-                Shared::add(&self.shared.errors, 1);
-                PublishError::Loan {
-                    service: self.name.clone(),
-                    reason: format!("{e:?}"),
-                }
-            })?;
-            let sent = sample.write_payload(value).send();
-            // A wait on a full subscriber, if any, is over.
-            self.shared.blocked_since_ns.store(0, Ordering::Relaxed);
-            match sent {
-                Ok(_) => break,
-                // A signal (SIGSTOP/SIGCONT of this process) interrupted the wait on a full
-                // subscriber: the others may have it already. Sent again with the same
-                // numbers: a subscriber that has it drops the repeat (ordered services).
-                Err(iceoryx2::port::SendError::InternalError)
-                    if attempts < SEND_RETRIES && T::SPEC.order != Order::None =>
-                {
-                    attempts += 1;
-                }
-                Err(e) => {
-                    Shared::add(&self.shared.errors, 1);
-                    return Err(PublishError::Send {
-                        service: self.name.clone(),
-                        reason: format!("{e:?}"),
-                    });
-                }
-            }
-        }
+        let flush_now = header.flags & (HEADER_CUT | HEADER_END_OF_STREAM) != 0;
         self.seq.set(seq + 1);
-        Shared::add(&self.shared.published, 1);
-        self.shared.tick();
+        let full = {
+            let mut batch = self.sender.batch.borrow_mut();
+            batch.push(value);
+            batch.len() >= max_batch::<T>()
+        };
+        if full || flush_now {
+            self.sender.flush()?;
+        }
         Ok(())
     }
 
-    /// Wakes the subscribers.
+    /// Sends what is gathered and wakes the subscribers.
     pub fn wake(&self) -> Result<(), PublishError> {
+        self.sender.flush()?;
         self.notifier
             .notify()
             .map(|_| ())
@@ -385,10 +471,15 @@ impl<T: Topic> Output<T> {
             })
     }
 
+    pub(crate) fn flusher(&self) -> std::rc::Weak<dyn Flush> {
+        let weak: std::rc::Weak<Sender<T>> = Rc::downgrade(&self.sender);
+        weak
+    }
+
     /// Delivers history to subscribers that joined since the last send.
     pub fn update_connections(&self) {
         use iceoryx2::port::update_connections::UpdateConnections;
-        if let Err(e) = self.publisher.update_connections() {
+        if let Err(e) = self.sender.publisher.update_connections() {
             tracing::warn!(service = %self.name, "updating connections failed: {e:?}");
         }
     }
@@ -457,20 +548,25 @@ pub struct InputPosition {
     pub stream_seq: u64,
 }
 
+/// An iceoryx2 subscriber of a topic's data service (batches of its payload).
+type TopicSubscriber<T> = Subscriber<Svc, [<T as Topic>::Payload], ()>;
+
 /// The receiving end of a topic.
 pub struct Input<T: Topic> {
-    subscriber: Subscriber<Svc, T::Payload, ()>,
+    subscriber: TopicSubscriber<T>,
     /// A restarted stage's second subscriber, with room for the whole resend history: read
     /// first, and dropped once drained, so that the lasting subscriber's usual buffer again
     /// bounds how far upstream runs ahead (README "Recovery").
-    catch_up: RefCell<Option<Subscriber<Svc, T::Payload, ()>>>,
+    catch_up: RefCell<Option<TopicSubscriber<T>>>,
     /// Whether the catch-up subscriber has received anything: the history arrives in one go
     /// on the publisher's first send after the subscriber appeared (pitfall 4).
     caught_up_any: Cell<bool>,
     receives: Cell<u64>,
     listener: Listener<Svc>,
-    service: PubSubFactory<Svc, T::Payload, ()>,
+    service: PubSubFactory<Svc, [T::Payload], ()>,
     name: String,
+    /// Items taken and not yet handed out: the rest of a sample's batch, and what arrived
+    /// while connecting.
     pending: RefCell<VecDeque<T::Payload>>,
     order: Order,
     position: Rc<Cell<Option<InputPosition>>>,
@@ -547,13 +643,19 @@ impl<T: Topic> Input<T> {
     /// Takes the next sample, if any, without blocking. On an ordered service duplicates are
     /// dropped and sequence gaps counted as lost (see the module docs).
     pub fn receive(&self) -> Result<Option<T::Payload>, ReceiveError> {
-        if let Some(v) = self.pending.borrow_mut().pop_front() {
-            return Ok(Some(v));
+        loop {
+            if let Some(v) = self.pending.borrow_mut().pop_front() {
+                return Ok(Some(v));
+            }
+            if !self.receive_from_shm()? {
+                return Ok(None);
+            }
         }
-        self.receive_from_shm()
     }
 
-    fn receive_from_shm(&self) -> Result<Option<T::Payload>, ReceiveError> {
+    /// Takes one sample from shared memory, moving the items it hands out into `pending`;
+    /// `false` when there is none.
+    fn receive_from_shm(&self) -> Result<bool, ReceiveError> {
         loop {
             let before = mono_ns();
             let from_catch_up = {
@@ -570,7 +672,7 @@ impl<T: Topic> Input<T> {
                     // Nothing yet: the history comes with the publisher's next send, and the
                     // lasting subscriber has no more than the catch-up one.
                     self.mark.polled_ns.store(before, Ordering::Relaxed);
-                    return Ok(None);
+                    return Ok(false);
                 }
                 Some(r) => {
                     self.caught_up_any.set(true);
@@ -587,16 +689,23 @@ impl<T: Topic> Input<T> {
             }
             match received {
                 Ok(Some(sample)) => {
-                    let value = *sample.payload();
+                    let mut pending = self.pending.borrow_mut();
+                    let mut any = false;
+                    for value in sample.payload() {
+                        if self.take(value.header(), before) {
+                            pending.push_back(*value);
+                            any = true;
+                        }
+                    }
                     drop(sample);
-                    if self.take(value.header(), before) {
-                        return Ok(Some(value));
+                    if any {
+                        return Ok(true);
                     }
                 }
                 Ok(None) => {
                     // Every publisher that existed before this call is connected now.
                     self.mark.polled_ns.store(before, Ordering::Relaxed);
-                    return Ok(None);
+                    return Ok(false);
                 }
                 Err(e) => {
                     Shared::add(&self.shared.errors, 1);
@@ -698,9 +807,7 @@ impl<T: Topic> Input<T> {
         loop {
             self.shared.tick();
             if self.service.dynamic_config().number_of_publishers() > 0 {
-                while let Some(v) = self.receive_from_shm()? {
-                    self.pending.borrow_mut().push_back(v);
-                }
+                while self.receive_from_shm()? {}
                 return Ok(());
             }
             let elapsed = start.elapsed();

@@ -13,7 +13,7 @@ use ins_messages::{Delivery, Header, StageId, StageState, Topic};
 
 use crate::clock::mono_ns;
 use crate::domain::Domain;
-use crate::error::{ReceiveError, RunError, SetupError};
+use crate::error::{PublishError, ReceiveError, RunError, SetupError};
 use crate::liveness::{HeartbeatThread, Shared};
 use crate::ports::{Input, InputPosition, Output, Svc, Wakeable};
 /// Default heartbeat period [ms].
@@ -21,6 +21,9 @@ pub const DEFAULT_HEARTBEAT_MS: u64 = 100;
 /// Default lossless give-up [ms]: far longer than a supervisor needs to find a stopped
 /// consumer (its stale limit) and restart it, so a restart never costs samples.
 pub const DEFAULT_GIVE_UP_MS: u64 = 10_000;
+
+/// How often a lingering stage looks for a termination request.
+const LINGER_CHECK: Duration = Duration::from_millis(20);
 
 /// How a stage is set up.
 #[derive(Debug, Clone)]
@@ -48,6 +51,9 @@ pub struct StageOptions {
     /// Instances that consume this stage's outputs: a restarted stage waits until each of them
     /// has connected to its new publishers before it publishes (README "Recovery").
     pub consumers: Vec<String>,
+    /// Once finished, wait for a termination request before returning from [`Stage::run`]
+    /// (see [`Stage::linger`]).
+    pub linger: bool,
 }
 
 impl StageOptions {
@@ -65,6 +71,7 @@ impl StageOptions {
             restore: None,
             successor: false,
             consumers: Vec::new(),
+            linger: false,
         }
     }
 }
@@ -105,6 +112,8 @@ pub struct Stage {
     checkpoints: Option<Output<CheckpointTopic>>,
     state: Cell<StageState>,
     outputs: RefCell<Vec<(String, Weak<Cell<u64>>)>>,
+    /// Every output's batch, sent before a checkpoint and before the wait loop sleeps.
+    flushers: RefCell<Vec<Weak<dyn crate::ports::Flush>>>,
     inputs: RefCell<Vec<(String, PositionCell)>>,
 }
 
@@ -156,6 +165,7 @@ impl Stage {
             checkpoints,
             state: Cell::new(StageState::Starting),
             outputs: RefCell::new(Vec::new()),
+            flushers: RefCell::new(Vec::new()),
             inputs: RefCell::new(Vec::new()),
         })
     }
@@ -194,6 +204,7 @@ impl Stage {
             out.service_name().to_string(),
             Rc::downgrade(&out.seq_cell()),
         ));
+        self.flushers.borrow_mut().push(out.flusher());
         Ok(out)
     }
 
@@ -348,6 +359,9 @@ impl Stage {
         let Some(out) = &self.checkpoints else {
             return Ok(());
         };
+        // What the checkpoint counts as published is in shared memory before it.
+        self.flush_outputs()
+            .map_err(|e| crate::CheckpointError::Publish(e.to_string()))?;
         let runtime = crate::checkpoint::RuntimePart {
             counts: crate::checkpoint::Counts::read(&self.shared),
             outputs: self
@@ -378,9 +392,23 @@ impl Stage {
             &runtime,
             state,
         )?;
-        out.publish(sample)
+        // In shared memory at once (one item per sample on this service), but the supervisor
+        // is not woken for it: it takes checkpoints first at its next wake-up, which the data
+        // that follows brings (a wake-up per checkpoint of every stage cost more than the rest
+        // of its work in a replay at full speed).
+        out.publish_without_wake(sample)
             .map_err(|e| crate::CheckpointError::Publish(e.to_string()))?;
         self.shared.checkpoint_next.store(next_seq, Relaxed);
+        Ok(())
+    }
+
+    /// Sends what every output of the stage has gathered (without waking the subscribers).
+    pub fn flush_outputs(&self) -> Result<(), PublishError> {
+        let mut flushers = self.flushers.borrow_mut();
+        flushers.retain(|w| w.strong_count() > 0);
+        for f in flushers.iter().filter_map(Weak::upgrade) {
+            f.flush()?;
+        }
         Ok(())
     }
 
@@ -481,13 +509,37 @@ impl Stage {
             }
             let start = mono_ns();
             let flow = handler(wake).inspect_err(|_| self.set_state(StageState::Failed))?;
+            // Nothing gathered waits for the next wake-up: a handler that published without
+            // waking left it for the subscribers' next wake-up, as before batching.
+            self.flush_outputs()
+                .inspect_err(|_| self.set_state(StageState::Failed))
+                .map_err(|e| RunError::Handler(Box::new(e)))?;
             if wake.data {
                 self.record_processing(mono_ns() - start);
             }
             if flow == Flow::Finish {
                 self.set_state(StageState::Finished);
+                self.linger();
                 return Ok(RunEnd::Finished);
             }
+        }
+    }
+
+    /// For a stage started with [`StageOptions::linger`], once it has finished: keeps the
+    /// process, and with it the outputs and their resend history, until a termination request
+    /// (the supervisor's, once the run is done). A consumer restarted near the end of a run
+    /// resumes from its checkpoint with the samples after it, which only a live publisher can
+    /// give it: a producer that had exited would have taken them along. Returns at once
+    /// without the option.
+    pub fn linger(&self) {
+        if !self.options.linger {
+            return;
+        }
+        tracing::debug!("finished; keeping the outputs until the run is stopped");
+        while !self.termination_requested() {
+            // Progress for the heartbeat: a lingering stage is not unresponsive.
+            self.shared.tick();
+            std::thread::sleep(LINGER_CHECK);
         }
     }
 

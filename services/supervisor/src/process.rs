@@ -348,13 +348,6 @@ impl Children {
             .collect()
     }
 
-    /// Whether every stage has exited and none waits for a restart.
-    pub fn all_exited(&self) -> bool {
-        self.list
-            .iter()
-            .all(|c| !c.is_running() && !c.restart_pending())
-    }
-
     /// The names of the stages still running.
     pub fn running(&self) -> Vec<&str> {
         self.list

@@ -178,6 +178,10 @@ impl<'a> Driver<'a> {
             (Ok(_), true) => StageState::Stopping,
             (Ok(_), false) => StageState::Finished,
         });
+        if self.stage.state() == StageState::Finished {
+            // The streams and their resend history stay for a consumer restarted now.
+            self.stage.linger();
+        }
         let summary = Summary {
             imu: self.next_seq,
             truth: self.outputs.truth_count,

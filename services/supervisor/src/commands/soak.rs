@@ -300,6 +300,14 @@ pub fn soak(args: SoakArgs) -> Result<(), crate::Failure> {
         args.duration.is_none().then_some(u64::from(args.runs)),
         "runs",
     );
+    // Faults fall while the data flows: a stage that dies during start-up ends the run as a
+    // set-up failure (README "Recovery"). The summary's wall time is that of the data; the
+    // rest of the clean run's is start-up (and the short shutdown).
+    let data_s = clean.summary["wall_s"]
+        .as_f64()
+        .unwrap_or(clean.wall_s)
+        .clamp(0.0, clean.wall_s);
+    let startup_s = clean.wall_s - data_s;
     let started = Instant::now();
     let mut results = Vec::new();
     let mut i = 0u32;
@@ -314,7 +322,7 @@ pub fn soak(args: SoakArgs) -> Result<(), crate::Failure> {
         i += 1;
         let plan = (0..args.faults_per_run)
             .map(|_| Planned {
-                at: Duration::from_secs_f64(clean.wall_s * rng.random_range(0.1..0.85)),
+                at: Duration::from_secs_f64(startup_s + data_s * rng.random_range(0.1..0.85)),
                 fault: args.faults[rng.random_range(0..args.faults.len())],
                 stage_pick: rng.random(),
                 stop_for: Duration::from_secs_f64(rng.random_range(0.5..5.0)),

@@ -97,7 +97,7 @@ pub struct Tool {
 
 /// The data service of a topic and its wake-up event service.
 type Services<T> = (
-    PubSubFactory<Svc, <T as Topic>::Payload, ()>,
+    PubSubFactory<Svc, [<T as Topic>::Payload], ()>,
     EventFactory<Svc>,
 );
 
@@ -157,7 +157,7 @@ impl Tool {
         let data = match self
             .node
             .service_builder(&service_name)
-            .publish_subscribe::<T::Payload>()
+            .publish_subscribe::<[T::Payload]>()
             .enable_safe_overflow(false)
             .open_with_attributes(&verifier)
         {
@@ -187,9 +187,9 @@ impl Tool {
     /// control service (the mode or status in force) but none of a data service.
     fn subscriber<T: Topic>(
         &self,
-        data: &PubSubFactory<Svc, T::Payload, ()>,
+        data: &PubSubFactory<Svc, [T::Payload], ()>,
         what: &str,
-    ) -> Result<Subscriber<Svc, T::Payload, ()>, String> {
+    ) -> Result<Subscriber<Svc, [T::Payload], ()>, String> {
         let spec = T::SPEC;
         let buffer = spec.subscriber_buffer.clamp(1, spec.max_subscriber_buffer);
         let history = match spec.order {
@@ -287,7 +287,7 @@ fn nap(listener: &iceoryx2::port::listener::Listener<Svc>, slice: Duration) -> b
 /// Whether the topic's publisher has left (the run ended): `seen` is when one was last seen
 /// (`None`: not yet). A service that has no publisher for `--wait` from the start is an error.
 fn publisher_gone<T: Topic>(
-    data: &PubSubFactory<Svc, T::Payload, ()>,
+    data: &PubSubFactory<Svc, [T::Payload], ()>,
     seen: &mut Option<Instant>,
     tool: &Tool,
     what: &str,
@@ -429,12 +429,15 @@ pub fn echo(args: EchoArgs) -> Result<(), Failure> {
             let mut had_publisher = None;
             loop {
                 while let Some(s) = sub.receive().map_err(|e| format!("receive: {e:?}"))? {
-                    let v: T::Payload = *s.payload();
+                    // One sample carries a batch of items (`TopicSpec::batch`).
+                    let items: Vec<T::Payload> = s.payload().to_vec();
                     drop(s);
-                    emit(&v.to_json(), args.tool.json);
-                    shown += 1;
-                    if args.count.is_some_and(|c| shown >= c) {
-                        return Ok(());
+                    for v in items {
+                        emit(&v.to_json(), args.tool.json);
+                        shown += 1;
+                        if args.count.is_some_and(|c| shown >= c) {
+                            return Ok(());
+                        }
                     }
                 }
                 if publisher_gone::<T>(&data, &mut had_publisher, tool, "echo")? {
@@ -528,11 +531,12 @@ pub fn hz(args: HzArgs) -> Result<(), Failure> {
             let mut had_publisher = None;
             loop {
                 while let Some(s) = sub.receive().map_err(|e| format!("receive: {e:?}"))? {
-                    let h = *s.payload().header();
-                    drop(s);
-                    if !h.is_end_of_stream() {
-                        window.take(h.stream_seq, h.publish_mono_ns);
+                    for h in s.payload().iter().map(|v| *v.header()) {
+                        if !h.is_end_of_stream() {
+                            window.take(h.stream_seq, h.publish_mono_ns);
+                        }
                     }
+                    drop(s);
                 }
                 if since.elapsed() >= Duration::from_secs(1) {
                     let mut v = window.summary();

@@ -67,19 +67,20 @@ fn listen(tool: &Tool, window: Duration) -> Result<Heard, String> {
     let start = Instant::now();
     loop {
         while let Some(s) = hb.receive().map_err(|e| format!("receive: {e:?}"))? {
-            let b: Heartbeat = *s.payload();
-            heard
-                .beats
-                .insert(b.instance_name().to_string(), (b, b.header.publish_mono_ns));
+            for b in s.payload().iter().copied() {
+                heard
+                    .beats
+                    .insert(b.instance_name().to_string(), (b, b.header.publish_mono_ns));
+            }
         }
         if let Some((sub, _)) = &health {
             while let Some(s) = sub.receive().map_err(|e| format!("receive: {e:?}"))? {
-                heard.health = Some(*s.payload());
+                heard.health = s.payload().last().copied().or(heard.health);
             }
         }
         if let Some((sub, _)) = &mode {
             while let Some(s) = sub.receive().map_err(|e| format!("receive: {e:?}"))? {
-                heard.mode = Some(*s.payload());
+                heard.mode = s.payload().last().copied().or(heard.mode);
             }
         }
         let elapsed = start.elapsed();

@@ -770,18 +770,30 @@ impl<'a> Supervisor<'a> {
         }
         if data_done {
             let since = *self.done_at.get_or_insert_with(Instant::now);
-            // The stages exit on their own now; watch them closely rather than at the wait
-            // loop's deadline (bounded, and only at the very end of a run).
-            while !self.children.all_exited() && since.elapsed() <= FINISH_LIMIT {
-                self.poll_children();
-                if self.children.all_exited() {
-                    break;
-                }
-                std::thread::sleep(Duration::from_millis(2));
+            // Every stage finishes (its heartbeat says so, sent at once) and lingers with its
+            // outputs until `stop` ends it, so that a consumer restarted at the very end still
+            // finds its upstream; bounded. A heartbeat wakes this loop.
+            self.poll_children();
+            if self.all_finished() || since.elapsed() > FINISH_LIMIT {
+                return Flow::Finish;
             }
-            return Flow::Finish;
         }
         Flow::Continue
+    }
+
+    /// Whether every stage has ended or finished (and lingers), none about to restart.
+    fn all_finished(&self) -> bool {
+        self.children.iter().all(|c| {
+            if c.restart_pending() {
+                return false;
+            }
+            let Some(pid) = c.pid() else {
+                return true;
+            };
+            self.watch.last(&c.plan.name).is_some_and(|hb| {
+                hb.pid == pid && StageState::from_wire(hb.state) == Some(StageState::Finished)
+            })
+        })
     }
 
     /// After the loop: ends the progress line, stops and reaps the stages, takes their last

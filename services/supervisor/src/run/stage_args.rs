@@ -24,6 +24,8 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
     if rt.mlock {
         a.push("--mlock".into());
     }
+    // Stopped by the supervisor once the run is done (see `decide_end`), not on their own.
+    a.push("--linger".into());
     let (lat, lon, h) = plan.site;
     let site = |a: &mut Vec<String>| {
         a.extend([
