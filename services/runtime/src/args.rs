@@ -51,6 +51,13 @@ pub struct StageArgs {
     /// again. The supervisor starts every stage so and stops them once the run is done.
     #[arg(long)]
     pub linger: bool,
+    /// Items one shared-memory sample of a data service carries at most: what the stage
+    /// publishes between two wake-ups of its subscribers is gathered up to this many. The
+    /// supervisor gives 1 for a paced or live source (one item per sample anyway, and an
+    /// eighth of the shared memory, which `runtime.mlock` locks).
+    #[arg(long, default_value_t = ins_messages::topics::DATA_BATCH as u64,
+          value_parser = clap::value_parser!(u64).range(1..=ins_messages::topics::DATA_BATCH as u64))]
+    pub batch: u64,
 }
 
 impl StageArgs {
@@ -71,6 +78,7 @@ impl StageArgs {
         options.successor = self.successor || self.restore.is_some();
         options.consumers = self.consumers.clone();
         options.linger = self.linger;
+        options.batch = self.batch as usize;
         options
     }
 }

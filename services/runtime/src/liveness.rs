@@ -298,6 +298,7 @@ impl HeartbeatThread {
                         Delivery::DropAndCount,
                         Duration::ZERO,
                         Arc::new(Shared::default()),
+                        1,
                     )?;
                     Ok((node, out))
                 };

@@ -189,9 +189,12 @@ struct Receiver {
     tool: bool,
 }
 
-/// Items one sample carries at most on a data service (see [`TopicSpec::batch`]).
-fn max_batch<T: Topic>() -> usize {
-    T::SPEC.batch.max(1)
+/// Items one sample of topic `T` carries at most for a stage that asks for `batch`: the
+/// topic's own limit ([`TopicSpec::batch`], 1 on control services) caps it.
+///
+/// [`TopicSpec::batch`]: ins_messages::topics::TopicSpec::batch
+fn max_batch<T: Topic>(batch: usize) -> usize {
+    T::SPEC.batch.min(batch).max(1)
 }
 
 /// What [`Stage`](crate::Stage) flushes before it publishes a checkpoint: every sample a
@@ -212,6 +215,8 @@ struct Sender<T: Topic> {
     batch: RefCell<Vec<T::Payload>>,
     /// Items in the sample being sent, for the back-pressure handler's counts.
     sending: Arc<AtomicU64>,
+    /// Items one sample carries at most ([`max_batch`]).
+    max_batch: usize,
 }
 
 impl<T: Topic> Flush for Sender<T> {
@@ -298,8 +303,10 @@ impl<T: Topic> Output<T> {
         delivery: Delivery,
         give_up: Duration,
         shared: Arc<Shared>,
+        batch: usize,
     ) -> Result<Self, SetupError> {
         let (service, event) = open_topic::<T>(node, domain)?;
+        let max_batch = max_batch::<T>(batch);
         // Shared with the back-pressure handler, which tells a tool's subscriber by its name.
         let service = Arc::new(service);
         let handler_service = service.clone();
@@ -312,7 +319,7 @@ impl<T: Topic> Output<T> {
         let builder = service
             .publisher_builder()
             .max_loaned_samples(4)
-            .initial_max_slice_len(max_batch::<T>())
+            .initial_max_slice_len(max_batch)
             .allocation_strategy(AllocationStrategy::Static);
         let sending = Arc::new(AtomicU64::new(1));
         let handler_shared = shared.clone();
@@ -420,8 +427,9 @@ impl<T: Topic> Output<T> {
                 publisher,
                 name: name.clone(),
                 shared,
-                batch: RefCell::new(Vec::with_capacity(max_batch::<T>())),
+                batch: RefCell::new(Vec::with_capacity(max_batch)),
                 sending,
+                max_batch,
             }),
             notifier,
             service,
@@ -451,7 +459,7 @@ impl<T: Topic> Output<T> {
         let full = {
             let mut batch = self.sender.batch.borrow_mut();
             batch.push(value);
-            batch.len() >= max_batch::<T>()
+            batch.len() >= self.sender.max_batch
         };
         if full || flush_now {
             self.sender.flush()?;

@@ -54,6 +54,10 @@ pub struct StageOptions {
     /// Once finished, wait for a termination request before returning from [`Stage::run`]
     /// (see [`Stage::linger`]).
     pub linger: bool,
+    /// Items one shared-memory sample of a data service carries at most (1 ..=
+    /// [`ins_messages::topics::DATA_BATCH`]): the supervisor asks for 1 when the data is paced
+    /// or live (nothing to gather, and segments an eighth of the size, which `mlock` locks).
+    pub batch: usize,
 }
 
 impl StageOptions {
@@ -72,6 +76,7 @@ impl StageOptions {
             successor: false,
             consumers: Vec::new(),
             linger: false,
+            batch: ins_messages::topics::DATA_BATCH,
         }
     }
 }
@@ -148,6 +153,7 @@ impl Stage {
                 Delivery::Lossless,
                 options.lossless_give_up,
                 Arc::new(Shared::default()),
+                1,
             )?),
         };
         let heartbeat = HeartbeatThread::start(
@@ -199,6 +205,7 @@ impl Stage {
             delivery,
             self.options.lossless_give_up,
             self.shared.clone(),
+            self.options.batch,
         )?;
         self.outputs.borrow_mut().push((
             out.service_name().to_string(),

@@ -26,6 +26,14 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
     }
     // Stopped by the supervisor once the run is done (see `decide_end`), not on their own.
     a.push("--linger".into());
+    // Batches only where there is something to gather: a paced or live stream wakes its
+    // consumers after every sample.
+    let batch = if plan.source.is_live() || plan.speed.is_some() {
+        1
+    } else {
+        ins_messages::topics::DATA_BATCH
+    };
+    a.extend(["--batch".into(), batch.to_string()]);
     let (lat, lon, h) = plan.site;
     let site = |a: &mut Vec<String>| {
         a.extend([
@@ -122,4 +130,52 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
     }
     a.extend(plan.stages[name].args.iter().cloned());
     a
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::stage_args;
+    use crate::launch::{DEFAULT_LAUNCH, LaunchPlan, load_text};
+
+    const STAGES: [&str; 6] = [
+        "driver",
+        "calibration",
+        "alignment",
+        "attitude",
+        "navigation",
+        "health",
+    ];
+
+    /// The built-in launch file with `extra` overrides (the stages' executables need not
+    /// exist for their command lines).
+    fn load(extra: &[&str]) -> LaunchPlan {
+        let mut set: Vec<String> = STAGES
+            .iter()
+            .map(|s| format!("stages.{s}.exe=\"/bin/sh\""))
+            .collect();
+        set.extend(extra.iter().map(|s| s.to_string()));
+        load_text("x.toml", DEFAULT_LAUNCH, Path::new("/"), &set).unwrap()
+    }
+
+    /// The value given with `flag`.
+    fn value<'a>(args: &'a [String], flag: &str) -> Option<&'a str> {
+        let i = args.iter().position(|a| a == flag)?;
+        args.get(i + 1).map(String::as_str)
+    }
+
+    #[test]
+    fn every_stage_lingers_and_batches_only_an_unpaced_replay() {
+        let full = load(&[]);
+        let paced = load(&["source.realtime=true"]);
+        for name in STAGES {
+            let a = stage_args(&full, name, &[]);
+            assert!(a.iter().any(|x| x == "--linger"), "{name}: {a:?}");
+            let want = ins_messages::topics::DATA_BATCH.to_string();
+            assert_eq!(value(&a, "--batch"), Some(want.as_str()), "{name}");
+            let a = stage_args(&paced, name, &[]);
+            assert_eq!(value(&a, "--batch"), Some("1"), "{name} paced");
+        }
+    }
 }
