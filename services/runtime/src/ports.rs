@@ -202,6 +202,10 @@ fn max_batch<T: Topic>(batch: usize) -> usize {
 pub(crate) trait Flush {
     /// Sends what is batched.
     fn flush(&self) -> Result<(), PublishError>;
+    /// Delivers the history to subscribers that joined since the last send (a finished,
+    /// lingering stage sends nothing more, and a restarted consumer's catch-up subscriber gets
+    /// the history only so, pitfall 4).
+    fn deliver_history(&self);
 }
 
 /// The sending half of an output: the publisher and the items not yet sent.
@@ -262,6 +266,13 @@ impl<T: Topic> Flush for Sender<T> {
         batch.clear();
         self.shared.tick();
         Ok(())
+    }
+
+    fn deliver_history(&self) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        if let Err(e) = self.publisher.update_connections() {
+            tracing::warn!(service = %self.name, "updating connections failed: {e:?}");
+        }
     }
 }
 

@@ -546,6 +546,11 @@ impl Stage {
         while !self.termination_requested() {
             // Progress for the heartbeat: a lingering stage is not unresponsive.
             self.shared.tick();
+            // A consumer restarted now subscribes after the last send: it gets the history
+            // when the publisher connects to it.
+            for f in self.flushers.borrow().iter().filter_map(Weak::upgrade) {
+                f.deliver_history();
+            }
             std::thread::sleep(LINGER_CHECK);
         }
     }

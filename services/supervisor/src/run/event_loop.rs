@@ -753,10 +753,16 @@ impl<'a> Supervisor<'a> {
         if got_data {
             self.last_data_at = Instant::now();
         }
-        let driver_gone = self
-            .children
-            .get("driver")
-            .is_some_and(|c| !c.is_running() && !c.restart_pending());
+        // Ended, or finished and lingering with its outputs.
+        let driver_gone = self.children.get("driver").is_some_and(|c| {
+            !c.restart_pending()
+                && c.pid().is_none_or(|pid| {
+                    self.watch.last("driver").is_some_and(|hb| {
+                        hb.pid == pid
+                            && StageState::from_wire(hb.state) == Some(StageState::Finished)
+                    })
+                })
+        });
         if driver_gone && !data_done && self.last_data_at.elapsed() > STALL_LIMIT {
             self.fault = Some(format!(
                 "the pipeline made no progress for {} s after the driver ended; still running: {}",
