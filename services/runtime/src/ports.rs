@@ -157,8 +157,8 @@ fn explain_open_error(e: OoCErr, fingerprint: &str) -> String {
 /// Retries of a full subscriber spent yielding before the retries sleep.
 const SPIN_RETRIES: u64 = 2;
 /// First sleep between retries of a full subscriber; it doubles with every retry up to
-/// [`BACKPRESSURE_NAP_MAX`]. A full queue of 512 samples of up to 16 items each takes far
-/// longer to drain than the longest nap, so the consumer never waits for this publisher.
+/// [`BACKPRESSURE_NAP_MAX`]. A full queue of 512 samples takes far longer to drain than the
+/// longest nap, so the consumer never waits for this publisher.
 const BACKPRESSURE_NAP: Duration = Duration::from_micros(50);
 /// Longest sleep between retries of a full subscriber.
 const BACKPRESSURE_NAP_MAX: Duration = Duration::from_millis(1);
@@ -497,10 +497,7 @@ impl<T: Topic> Output<T> {
 
     /// Delivers history to subscribers that joined since the last send.
     pub fn update_connections(&self) {
-        use iceoryx2::port::update_connections::UpdateConnections;
-        if let Err(e) = self.sender.publisher.update_connections() {
-            tracing::warn!(service = %self.name, "updating connections failed: {e:?}");
-        }
+        self.sender.deliver_history();
     }
 
     /// Subscribers currently registered on the service.

@@ -451,6 +451,19 @@ fn parse_value(v: &str) -> toml::Value {
     }
 }
 
+/// `path` (already resolved) if it is an existing file; else an error naming `key`.
+fn existing_file(origin: &str, key: &str, path: &Path) -> Result<PathBuf, ConfigError> {
+    if path.is_file() {
+        Ok(path.to_path_buf())
+    } else {
+        Err(ConfigError::invalid(
+            origin,
+            key,
+            format!("{} does not exist or is not a file", path.display()),
+        ))
+    }
+}
+
 fn check_range(origin: &str, key: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
     if !(v.is_finite() && v >= lo && v <= hi) {
         return Err(ConfigError::invalid(
@@ -571,14 +584,7 @@ fn validate_source(s: &RawSource, origin: &str, base: &Path) -> Result<SourcePla
                     format!("unknown format {f:?}: use csv, psins or kfgins"),
                 ));
             }
-            let path = resolve(path);
-            if !path.is_file() {
-                return Err(ConfigError::invalid(
-                    origin,
-                    "source.path",
-                    format!("{} does not exist or is not a file", path.display()),
-                ));
-            }
+            let path = existing_file(origin, "source.path", &resolve(path))?;
             SourcePlan::Replay {
                 path,
                 format: s.format.clone(),
@@ -588,14 +594,7 @@ fn validate_source(s: &RawSource, origin: &str, base: &Path) -> Result<SourcePla
             let path = s.path.as_ref().ok_or_else(|| {
                 ConfigError::invalid(origin, "source.path", "a recording needs its .mcap file")
             })?;
-            let path = resolve(path);
-            if !path.is_file() {
-                return Err(ConfigError::invalid(
-                    origin,
-                    "source.path",
-                    format!("{} does not exist or is not a file", path.display()),
-                ));
-            }
+            let path = existing_file(origin, "source.path", &resolve(path))?;
             SourcePlan::Recording { path }
         }
         "serial" | "udp" => crate::live::validate(s, origin, base)?,
@@ -632,17 +631,7 @@ fn validate_pace_and_aiding(
         (None, false) => None,
     };
     let baro = match &s.baro {
-        Some(b) => {
-            let b = resolve(b);
-            if !b.is_file() {
-                return Err(ConfigError::invalid(
-                    origin,
-                    "source.baro",
-                    format!("{} does not exist or is not a file", b.display()),
-                ));
-            }
-            Some(b)
-        }
+        Some(b) => Some(existing_file(origin, "source.baro", &resolve(b))?),
         None => None,
     };
 

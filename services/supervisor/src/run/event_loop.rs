@@ -753,16 +753,10 @@ impl<'a> Supervisor<'a> {
         if got_data {
             self.last_data_at = Instant::now();
         }
-        // Ended, or finished and lingering with its outputs.
-        let driver_gone = self.children.get("driver").is_some_and(|c| {
-            !c.restart_pending()
-                && c.pid().is_none_or(|pid| {
-                    self.watch.last("driver").is_some_and(|hb| {
-                        hb.pid == pid
-                            && StageState::from_wire(hb.state) == Some(StageState::Finished)
-                    })
-                })
-        });
+        let driver_gone = self
+            .children
+            .get("driver")
+            .is_some_and(|c| self.finished(c));
         if driver_gone && !data_done && self.last_data_at.elapsed() > STALL_LIMIT {
             self.fault = Some(format!(
                 "the pipeline made no progress for {} s after the driver ended; still running: {}",
@@ -789,17 +783,18 @@ impl<'a> Supervisor<'a> {
 
     /// Whether every stage has ended or finished (and lingers), none about to restart.
     fn all_finished(&self) -> bool {
-        self.children.iter().all(|c| {
-            if c.restart_pending() {
-                return false;
-            }
-            let Some(pid) = c.pid() else {
-                return true;
-            };
-            self.watch.last(&c.plan.name).is_some_and(|hb| {
-                hb.pid == pid && StageState::from_wire(hb.state) == Some(StageState::Finished)
+        self.children.iter().all(|c| self.finished(c))
+    }
+
+    /// Whether a stage has ended, or finished and lingers with its outputs (its current
+    /// process's heartbeat says so), and is not about to restart.
+    fn finished(&self, c: &crate::process::Supervised) -> bool {
+        !c.restart_pending()
+            && c.pid().is_none_or(|pid| {
+                self.watch.last(&c.plan.name).is_some_and(|hb| {
+                    hb.pid == pid && StageState::from_wire(hb.state) == Some(StageState::Finished)
+                })
             })
-        })
     }
 
     /// After the loop: ends the progress line, stops and reaps the stages, takes their last
