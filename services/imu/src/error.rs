@@ -196,6 +196,19 @@ impl ReplayError {
         self.kind().exit_code()
     }
 
+    /// The file the error refers to, as given.
+    pub fn file(&self) -> &str {
+        match self {
+            ReplayError::Io { file, .. }
+            | ReplayError::Header { file, .. }
+            | ReplayError::Malformed { file, .. }
+            | ReplayError::NonFinite { file, .. }
+            | ReplayError::TimeNotIncreasing { file, .. }
+            | ReplayError::Gap { file, .. }
+            | ReplayError::OutOfRange { file, .. } => file,
+        }
+    }
+
     /// The 1-based line number the error refers to, if any.
     pub fn line(&self) -> Option<u64> {
         match self {

@@ -309,7 +309,7 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<Value, RunFailure> {
         rows: keeper.writer.rows(),
         wall_s: started.elapsed().as_secs_f64(),
         fault: keeper.fault.clone(),
-        input_error: stream_error.is_some(),
+        input_error: stream_error,
         read: keeper.accounting.read(),
         reflected: keeper.accounting.reflected(),
         lost: keeper.accounting.lost(),
@@ -334,22 +334,20 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<Value, RunFailure> {
     if let Some(f) = keeper.fault {
         return Err(RunFailure::Fault(f));
     }
-    if let Some(e) = stream_error {
-        return Err(RunFailure::Fault(format!(
-            "the input stopped on an error ({e}); the samples before it were processed"
-        )));
+    if let Some(e) = summary.get("input_error").filter(|v| !v.is_null()) {
+        return Err(RunFailure::Input(crate::summary::input_error_line(e)));
     }
     Ok(summary)
 }
 
 /// The driver's part: the source's samples, the height aiding interleaved (each measurement
 /// just before the first IMU sample later than it), the cuts; then the end of the streams.
-/// Returns the input error the stream stopped on, if any.
+/// Returns the input error the stream stopped on (the driver's error report), if any.
 fn stream(
     cli: &ins_driver::process::DriverCli,
     stages: &mut Stages,
     keeper: &mut Keeper,
-) -> Fallible<Option<String>> {
+) -> Fallible<Option<Value>> {
     let mut source = ins_driver::process::open_source(cli).map_err(|e| fail("driver")(&e))?;
     let mut baro = match &cli.baro {
         Some(p) => Some(ins_driver::baro::BaroReader::open(p).map_err(|e| fail("driver")(&e))?),
@@ -392,7 +390,11 @@ fn stream(
         let (record, truth) = match item {
             Ok(x) => x,
             Err(e) => {
-                error = Some(e.to_string());
+                let e = ins_driver::process::DriverError::Input(e);
+                error = Some(
+                    ins_driver::process::error_report_json(&e, next_seq)
+                        .unwrap_or_else(|| serde_json::json!({ "message": e.to_string() })),
+                );
                 break;
             }
         };

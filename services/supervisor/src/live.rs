@@ -203,6 +203,11 @@ pub fn report_path(domain: &str) -> PathBuf {
     std::env::temp_dir().join(format!("ins-{domain}-input.json"))
 }
 
+/// Where the driver writes its error report (`ins-driver --error-report`) in a run of `domain`.
+pub fn error_report_path(domain: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("ins-{domain}-driver-error.json"))
+}
+
 /// The driver's last input report, removed once read (`None`: it wrote none).
 pub fn take_report(path: &Path) -> Option<serde_json::Value> {
     let text = std::fs::read_to_string(path).ok()?;

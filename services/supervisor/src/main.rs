@@ -124,6 +124,9 @@ impl From<String> for Failure {
 
 /// Exit status of a run that completed but lost samples on the way.
 pub const EXIT_LOST: u8 = 3;
+/// Exit status of a run whose input stopped on an error (bad line, NaN, time backwards): the
+/// rows before it are written, the rest of the input was not read.
+pub const EXIT_INPUT: u8 = 4;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();

@@ -47,6 +47,19 @@ pub fn wants_restart(policy: RestartPolicy, success: bool, run_ending: bool) -> 
     }
 }
 
+/// The driver's exit statuses that mean bad input or an unusable configuration (10–17 the
+/// replay and sensor input, 20 the simulation parameters, 21–29 the aiding inputs): a restart
+/// would meet the same input again, so the driver is not restarted and the run ends on it.
+pub const DRIVER_INPUT_ERRORS: std::ops::Range<i32> = 10..30;
+
+/// Whether a stage's exit status is one that a restart would only repeat.
+pub fn repeats_on_restart(stage: &str, status: ExitStatus) -> bool {
+    stage == "driver"
+        && status
+            .code()
+            .is_some_and(|c| DRIVER_INPUT_ERRORS.contains(&c))
+}
+
 /// One supervised stage.
 pub struct Supervised {
     /// The stage's plan.
@@ -175,7 +188,8 @@ impl Supervised {
             let success = status.success();
             self.last_exit = Some(describe(status));
             self.last_success = Some(success);
-            let wants = wants_restart(self.plan.restart, success, run_ending);
+            let wants = wants_restart(self.plan.restart, success, run_ending)
+                && !repeats_on_restart(&self.plan.name, status);
             let restart_in = if wants { self.next_backoff() } else { None };
             match restart_in {
                 Some(d) => self.restart_at = Some(Instant::now() + d),

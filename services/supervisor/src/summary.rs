@@ -93,8 +93,9 @@ pub struct RunRecord<'a> {
     pub wall_s: f64,
     /// The fault that ended the run, if any.
     pub fault: Option<String>,
-    /// Whether a stream ended on an input error.
-    pub input_error: bool,
+    /// The input error a stream ended on (the driver's error report: status, kind, message,
+    /// file, line, what was not read), if any.
+    pub input_error: Option<Value>,
     /// IMU samples the driver read.
     pub read: u64,
     /// IMU samples reflected in the output.
@@ -110,6 +111,34 @@ pub struct RunRecord<'a> {
     /// Navigation solutions after a gap the attitude stage bridged, and the samples missing
     /// before them (by `imu_seq`).
     pub bridged: (u64, u64),
+}
+
+/// One line saying where the input stopped and how much of it was not read, from the driver's
+/// error report (see `ins-driver --error-report`).
+pub fn input_error_line(e: &Value) -> String {
+    let message = e["message"]
+        .as_str()
+        .unwrap_or("a stream ended on an input error");
+    let mut line = format!("stopped at {message}");
+    if let Some(u) = e.get("unread").filter(|u| !u.is_null()) {
+        let (lines, bytes, total) = (
+            u["lines"].as_u64().unwrap_or(0),
+            u["bytes"].as_u64().unwrap_or(0),
+            u["file_bytes"].as_u64().unwrap_or(0),
+        );
+        let share = if total > 0 {
+            100.0 * bytes as f64 / total as f64
+        } else {
+            0.0
+        };
+        line += &format!(
+            "; {lines} lines from there on ({bytes} bytes, {share:.1} % of the file) were not read"
+        );
+    }
+    if let Some(n) = e["samples_published"].as_u64() {
+        line += &format!("; the {n} samples before it were processed");
+    }
+    line
 }
 
 /// The summary of a run as JSON (`summary.json`).
@@ -133,11 +162,15 @@ pub fn summary_json(r: &RunRecord) -> Value {
         "rows": r.rows,
         "health": r.health.map(|hs| {
             // Samples lost anywhere make the run's health degraded at least.
-            let (level, problems) = if r.lost > 0 {
+            let (mut level, problems) = if r.lost > 0 {
                 (hs.level.max(ins_messages::HEALTH_DEGRADED), hs.problems | ins_messages::PROBLEM_DROPPED)
             } else {
                 (hs.level, hs.problems)
             };
+            if r.input_error.is_some() {
+                // The rest of the input was never read: not a healthy run.
+                level = ins_messages::HEALTH_FAULT;
+            }
             json!({
                 "level": level, "problems": problems, "imu_gaps": hs.imu_gaps,
                 "latency_p50_us": hs.latency_p50_ns as f64 / 1e3, "latency_p99_us": hs.latency_p99_ns as f64 / 1e3,
@@ -276,6 +309,9 @@ pub fn print_summary(s: &serde_json::Value) {
             d["east_m"].as_f64().unwrap_or(f64::NAN),
             d["height_m"].as_f64().unwrap_or(f64::NAN)
         );
+    }
+    if let Some(e) = s.get("input_error").filter(|v| !v.is_null()) {
+        println!("input: {}", input_error_line(e));
     }
     if let Some(h) = s.get("health").filter(|v| !v.is_null()) {
         let level = match h["level"].as_u64() {

@@ -137,6 +137,10 @@ pub struct DriverCli {
     #[arg(long, value_name = "FILE.mcap", conflicts_with_all = ["imu", "baro"],
           help_heading = "Replay")]
     pub recording: Option<PathBuf>,
+    /// On bad input (exit status 10–29) write what is wrong, where, and how much of the input
+    /// was not read to this file (JSON), for the supervisor.
+    #[arg(long, value_name = "PATH")]
+    pub error_report: Option<PathBuf>,
     /// Bad input lines: stop (exit 10–16) or skip and count.
     #[arg(long, value_enum, default_value_t = OnError::Stop, help_heading = "Replay")]
     pub on_error: OnError,

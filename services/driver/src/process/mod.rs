@@ -23,6 +23,7 @@
 //! [`HEADER_STREAM_ERROR`]: ins_messages::HEADER_STREAM_ERROR
 
 mod cli;
+mod error_report;
 mod live;
 mod open;
 mod outputs;
@@ -46,6 +47,7 @@ use outputs::Outputs;
 use stream::Driver;
 
 pub use cli::{DriverCli, EXIT_STATUS_HELP, FormatArg, GradeArg, OnError, Protocol, SimKind};
+pub use error_report::{Unread, report_json as error_report_json, unread_after};
 pub use live::input_report_json;
 pub use open::{open_source, road_script};
 pub use recovery::Cutter;
@@ -97,6 +99,9 @@ pub fn main(cli: DriverCli) -> i32 {
         Ok(()) => 0,
         Err(e) => {
             eprintln!("ins-driver: error: {e}");
+            if let Some(path) = &cli.error_report {
+                error_report::write(path, &e, summary.as_ref().map_or(0, |s| s.imu));
+            }
             e.exit_code()
         }
     }

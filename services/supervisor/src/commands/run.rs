@@ -391,6 +391,7 @@ pub fn start(plan: &crate::launch::LaunchPlan, opts: &RunOptions) -> Result<(), 
     result.map(|_| ()).map_err(|e| {
         let status = match e {
             crate::run::RunFailure::Lost { .. } => crate::EXIT_LOST,
+            crate::run::RunFailure::Input(_) => crate::EXIT_INPUT,
             _ => 1,
         };
         crate::Failure {

@@ -886,7 +886,11 @@ impl<'a> Supervisor<'a> {
             rows: self.writer.rows(),
             wall_s: self.started.elapsed().as_secs_f64(),
             fault: self.fault.clone(),
-            input_error: self.stream_error,
+            // The driver's error report replaces this (see `run`); without one (a swapped
+            // driver) the flag of the end-of-stream sample is all there is.
+            input_error: self
+                .stream_error
+                .then(|| serde_json::json!({"message": "a stream ended on an input error"})),
             read: self.accounting.read(),
             reflected: self.accounting.reflected(),
             lost: self.accounting.lost(),

@@ -54,6 +54,11 @@ pub enum RunFailure {
     /// The run ended in a fault.
     #[error("{0}")]
     Fault(String),
+    /// The input stopped on an error (a malformed line, NaN, time going backwards, …): the
+    /// rows before it were written; the message names the file, the line, the problem and
+    /// how much was not read (exit status 4).
+    #[error("the input {0}")]
+    Input(String),
     /// Interrupted by SIGINT/SIGTERM.
     #[error("interrupted; outputs so far were written")]
     Interrupted,
@@ -114,6 +119,9 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
         // An earlier run's report of the same domain name is not this run's.
         let _ = std::fs::remove_file(&report);
     }
+    let error_report = crate::live::error_report_path(&plan.runtime.domain);
+    // An earlier run's report of the same domain name is not this run's.
+    let _ = std::fs::remove_file(&error_report);
     let recording = crate::recording::start(plan, &domain, opts)?;
     let mut children = start_stages(plan, aligning, resume.as_ref().map(|r| &r.restore))?;
     mark("stages started");
@@ -188,6 +196,9 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     let mut record = sup.record();
     if plan.source.is_live() {
         record.input = crate::live::take_report(&report);
+    }
+    if let Some(e) = crate::live::take_report(&error_report) {
+        record.input_error = Some(e);
     }
     let mut summary = summary_json(&record);
     if let Some(r) = recorded
@@ -386,11 +397,14 @@ fn outcome(
     if let Some(f) = &sup.fault {
         return Err(RunFailure::Fault(f.clone()));
     }
+    if let Some(e) = summary.get("input_error").filter(|v| !v.is_null()) {
+        return Err(RunFailure::Input(crate::summary::input_error_line(e)));
+    }
     if let Some(d) = sup.children.get("driver")
         && d.last_success == Some(false)
     {
         return Err(RunFailure::Fault(format!(
-            "the driver stopped on bad input ({}); the samples before the error were processed",
+            "the driver failed ({}); the samples before it were processed",
             d.last_exit.clone().unwrap_or_default()
         )));
     }

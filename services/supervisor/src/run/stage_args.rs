@@ -91,6 +91,8 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
             if let Some(b) = &plan.baro {
                 a.extend(["--baro".into(), b.display().to_string()]);
             }
+            let report = crate::live::error_report_path(&rt.domain);
+            a.extend(["--error-report".into(), report.display().to_string()]);
             if let Some(s) = plan.speed {
                 a.extend(["--speed".into(), s.to_string()]);
             }
