@@ -29,6 +29,19 @@ pub struct CleanupReport {
 
 /// Removes the resources of every dead node of the domain.
 pub fn cleanup_dead_nodes(domain: &Domain) -> Result<CleanupReport, String> {
+    cleanup_dead_nodes_where(domain, |_| true)
+}
+
+/// Removes the resources of the dead nodes of the processes `pids` only (a restarted stage's
+/// successor that died before it was ready, while its predecessor's node must stay).
+pub fn cleanup_dead_nodes_of(domain: &Domain, pids: &[u32]) -> Result<CleanupReport, String> {
+    cleanup_dead_nodes_where(domain, |pid| pid.is_some_and(|p| pids.contains(&p)))
+}
+
+fn cleanup_dead_nodes_where(
+    domain: &Domain,
+    wanted: impl Fn(Option<u32>) -> bool,
+) -> Result<CleanupReport, String> {
     let config = domain.iceoryx_config(true);
     let mut report = CleanupReport::default();
     let mut dead = Vec::new();
@@ -42,6 +55,10 @@ pub fn cleanup_dead_nodes(domain: &Domain) -> Result<CleanupReport, String> {
     })
     .map_err(|e| format!("listing the nodes of domain {domain}: {e:?}"))?;
     for view in dead {
+        let pid = view.id().pid::<Svc>().ok().map(|p| p.value() as u32);
+        if !wanted(pid) {
+            continue;
+        }
         let id = format!("{:?}", view.id());
         let name = view
             .details()

@@ -514,6 +514,17 @@ impl Stage {
                 }
                 WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => {}
             }
+            if wake.deadline && !wake.data {
+                // Idle for a whole deadline: a consumer restarted meanwhile gets its outputs'
+                // history now. It comes only with a send or this call (pitfall 4), and a stage
+                // with nothing to send may wait on that very consumer: a successor that needs
+                // this stage's older samples before it can produce the ones this stage waits
+                // for (seen: navigation stopped while attitude was killed, then resumed with
+                // nothing queued).
+                for f in self.flushers.borrow().iter().filter_map(Weak::upgrade) {
+                    f.deliver_history();
+                }
+            }
             let start = mono_ns();
             let flow = handler(wake).inspect_err(|_| self.set_state(StageState::Failed))?;
             // Nothing gathered waits for the next wake-up: a handler that published without

@@ -61,9 +61,11 @@ impl HeartbeatWatch {
     /// heartbeat of another pid (a predecessor) does not count.
     pub fn silent_for(&self, instance: &str, pid: u32, now: Instant) -> Option<Duration> {
         let b = self.beats.get(instance)?;
+        // A process that beat once is judged by its beats, also while it starts (a successor
+        // stopped in its restore would otherwise be waited for without end).
         let started = matches!(
             StageState::from_wire(b.hb.state),
-            Some(StageState::Ready | StageState::Running)
+            Some(StageState::Starting | StageState::Ready | StageState::Running)
         );
         let silent = now.saturating_duration_since(b.at);
         (b.hb.pid == pid && started && silent > self.stale_after).then_some(silent)
@@ -85,7 +87,7 @@ mod tests {
     }
 
     #[test]
-    fn only_a_started_stage_of_the_same_pid_goes_stale() {
+    fn only_a_live_stage_of_the_same_pid_goes_stale() {
         let t0 = Instant::now();
         let mut w = HeartbeatWatch::new(Duration::from_millis(100));
         w.on_beat(beat("calibration", 7, StageState::Running), t0);
@@ -102,7 +104,12 @@ mod tests {
         );
         // A restarted instance (another pid) is not judged by its predecessor's beat.
         assert_eq!(w.silent_for("calibration", 70, later), None);
-        assert_eq!(w.silent_for("alignment", 8, later), None);
+        // Starting counts: its heartbeat thread beats from the stage's first moments.
+        assert_eq!(
+            w.silent_for("alignment", 8, later),
+            Some(Duration::from_millis(150))
+        );
+        // A finished stage lingers and is not judged.
         assert_eq!(w.silent_for("attitude", 9, later), None);
         assert_eq!(w.silent_for("navigation", 10, later), None);
         assert_eq!(w.last("calibration").map(|h| h.pid), Some(7));

@@ -284,3 +284,129 @@ fn ins_soak_passes_three_faulted_runs() {
     assert_eq!(r["shm_residue_files"], 0);
     assert!(r["faults_injected"].as_u64().unwrap() >= 3, "{r}");
 }
+
+/// Waits (bounded) for the supervisor's Navigate command; returns its first sample's time [s].
+fn wait_for_navigate(domain: &ins_runtime::Domain, timeout: Duration) -> f64 {
+    use ins_messages::topics::ModeCommandTopic;
+    let opts =
+        ins_runtime::StageOptions::new(ins_messages::StageId::Tool, "test-mode", domain.clone());
+    let watcher = ins_runtime::Stage::new(opts).unwrap();
+    let mode = watcher.subscriber::<ModeCommandTopic>().unwrap();
+    let deadline = std::time::Instant::now() + timeout;
+    while std::time::Instant::now() < deadline {
+        if let Some(c) = mode.receive_timeout(Duration::from_millis(100)).unwrap()
+            && c.mode == ins_messages::Mode::Navigate as u32
+        {
+            // 100 Hz (`FAST`).
+            return c.header.imu_seq as f64 / 100.0;
+        }
+    }
+    panic!("no Navigate command within {timeout:?}");
+}
+
+/// The soak's stall (issue 19): navigation stopped during the alignment, so that the answers
+/// it sleeps through fill its queue of commands and the Navigate published then is dropped
+/// for it; the attitude stage killed while navigation is still stopped; navigation continued.
+/// The Navigate is published again until a solution comes, so the run ends as the
+/// uninterrupted one.
+#[test]
+fn navigation_stopped_through_the_navigate_command_and_attitude_killed_meanwhile() {
+    // Checkpoints every 0.25 s: 64 answers (a queue of commands) in 16 s of data, 0.4 s at
+    // 40× real time; a stop of about a second is not yet taken for a death (3 s).
+    let extra = [
+        "--set",
+        "mode_plan.checkpoint_s=0.25",
+        "--set",
+        "runtime.stale_after_ms=3000",
+    ];
+    let reference = {
+        let domain = unique_domain("stopkillref");
+        let _g = DomainGuard(domain.clone());
+        let out = tempfile::tempdir().unwrap();
+        let out_s = out.path().display().to_string();
+        let mut args = road_args(&out_s, None);
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        run_ok(&domain, &args);
+        assert_clean(&domain);
+        std::fs::read(out.path().join("solution.csv")).unwrap()
+    };
+    let domain = unique_domain("stopkill");
+    let _g = DomainGuard(domain.clone());
+    let out = tempfile::tempdir().unwrap();
+    let out_s = out.path().display().to_string();
+    let mut args = road_args(&out_s, Some("40"));
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut p = Proc::spawn("ins", ins(&domain, &args));
+    // In the gyrocompassing, 20 s of data (80 answers) before its end at 70 s.
+    let nav = signal_at(
+        &domain,
+        "navigation",
+        50.0,
+        libc::SIGSTOP,
+        Duration::from_secs(120),
+    );
+    let start_s = wait_for_navigate(&domain, Duration::from_secs(60));
+    let attitude = signal_at(
+        &domain,
+        "attitude",
+        start_s + 0.5,
+        libc::SIGKILL,
+        Duration::from_secs(60),
+    );
+    // Its successor is up (bounded wait on /proc), then navigation goes on.
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while stage_pid(&domain, "attitude").is_none_or(|pid| pid == attitude) {
+        assert!(std::time::Instant::now() < deadline, "no successor");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // SAFETY: kill(2) on the stopped navigation stage of this test.
+    unsafe {
+        libc::kill(nav as i32, libc::SIGCONT);
+    }
+    let (status, lines) = p.wait_exit(LONG);
+    assert!(status.success(), "ins failed ({status}): {lines:?}");
+    let summary = read_summary(out.path());
+    assert_eq!(summary["samples"]["lost"], 0, "{summary}");
+    assert!(summary["stages"]["attitude"]["restarts"].as_u64().unwrap() >= 1);
+    let solution = std::fs::read(out.path().join("solution.csv")).unwrap();
+    assert!(
+        solution == reference,
+        "solution.csv differs from the uninterrupted run's (kept in {})",
+        out.path().display()
+    );
+    assert_clean(&domain);
+}
+
+/// A successor stopped before it is ready (soak: "kill attitude, stop attitude"): it is killed
+/// as stale and restarted again; its own dead node is removed at once (its predecessor's stays
+/// until a successor is ready), so the next successor finds a free publisher slot.
+#[test]
+fn a_successor_stopped_before_it_is_ready_is_replaced() {
+    let domain = unique_domain("stopsucc");
+    let _g = DomainGuard(domain.clone());
+    let out = tempfile::tempdir().unwrap();
+    let p = road_run(&domain, out.path(), Some("10"));
+    let first = signal_at(
+        &domain,
+        "attitude",
+        130.0,
+        libc::SIGKILL,
+        Duration::from_secs(120),
+    );
+    // Its successor, stopped as soon as it exists (bounded poll of /proc).
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    let successor = loop {
+        if let Some(pid) = stage_pid(&domain, "attitude").filter(|p| *p != first) {
+            break pid;
+        }
+        assert!(std::time::Instant::now() < deadline, "no successor");
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    // SAFETY: kill(2) on a stage process of this test's domain.
+    unsafe {
+        libc::kill(successor as i32, libc::SIGSTOP);
+    }
+    assert_identical(&domain, out.path(), p, &[("attitude", 2)]);
+}

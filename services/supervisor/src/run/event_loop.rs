@@ -40,6 +40,9 @@ const PROGRESS_PERIOD: Duration = Duration::from_millis(500);
 const ANSWER_AGAIN_AFTER: Duration = Duration::from_secs(1);
 /// Period of the supervisor's housekeeping (liveness, exits, restarts, clean-up).
 const HOUSEKEEPING_PERIOD: Duration = Duration::from_millis(10);
+/// A restarted stage that has not sent its first heartbeat `stale_after_ms` plus this long
+/// after its start is taken for dead (its start-up: exec, node, services, restore).
+const SUCCESSOR_FIRST_BEAT_GRACE: Duration = Duration::from_secs(2);
 /// A successor that is not ready after this long: its predecessor's node is cleaned anyway.
 const SUCCESSOR_READY_LIMIT: Duration = Duration::from_secs(10);
 
@@ -138,6 +141,8 @@ pub struct Supervisor<'a> {
     bar: crate::progress::Progress,
     /// The last sample taken (alignment report or solution).
     last_seq: u64,
+    /// When the Navigate command was last published while no solution had come.
+    navigate_sent_at: Option<Instant>,
     /// alignment.csv, truth.csv, health.csv (with an output folder).
     traces: Option<Traces>,
 }
@@ -205,6 +210,7 @@ impl<'a> Supervisor<'a> {
             tap: None,
             bar: crate::progress::Progress::new(expected_samples(plan), "samples"),
             last_seq: 0,
+            navigate_sent_at: None,
             traces: Traces::new(plan.output_dir.as_deref()),
         }
     }
@@ -272,8 +278,28 @@ impl<'a> Supervisor<'a> {
 
     /// The alignment waits for an answer but sends nothing: the answer may have been dropped at
     /// a full queue; publish it again (the alignment ignores an answer it does not wait for).
+    ///
+    /// Likewise the Navigate command until the first solution comes: a stage stopped
+    /// (SIGSTOP) during the alignment has its queue of commands filled with the answers it
+    /// slept through, and the Navigate published then never reaches it (seen in a soak: a
+    /// navigation stage stopped during the gyrocompassing waited for ever).
     fn answer_again(&mut self) {
-        if self.navigation.start.is_some() || self.alignment.done || self.fault.is_some() {
+        if self.fault.is_some() {
+            return;
+        }
+        if let (Some(_), Some(cmd), None) = (
+            self.navigation.start,
+            self.navigation.command,
+            self.navigation.last,
+        ) {
+            let sent = self.navigate_sent_at.get_or_insert_with(Instant::now);
+            if sent.elapsed() >= ANSWER_AGAIN_AFTER {
+                *sent = Instant::now();
+                self.commander.republish(&cmd);
+            }
+            return;
+        }
+        if self.navigation.start.is_some() || self.alignment.done {
             return;
         }
         if self.last_report_at.elapsed() < ANSWER_AGAIN_AFTER {
@@ -544,7 +570,19 @@ impl<'a> Supervisor<'a> {
         let stale_ms = self.plan.runtime.stale_after_ms;
         for c in self.children.iter() {
             let Some(pid) = c.pid() else { continue };
-            if let Some(silent) = self.watch.silent_for(&c.plan.name, pid, now) {
+            let never_beat = self.successors.get(&c.plan.name).is_some_and(|(p, at)| {
+                *p == pid
+                    && self.watch.last(&c.plan.name).is_none_or(|hb| hb.pid != pid)
+                    && now.duration_since(*at)
+                        > Duration::from_millis(stale_ms) + SUCCESSOR_FIRST_BEAT_GRACE
+            });
+            if never_beat {
+                crate::say!(
+                    "ins: restarted stage {} sent no heartbeat since its start; killing it",
+                    c.plan.name
+                );
+                c.signal(libc::SIGKILL);
+            } else if let Some(silent) = self.watch.silent_for(&c.plan.name, pid, now) {
                 crate::say!(
                     "ins: stage {} sent no heartbeat for {} ms; killing it",
                     c.plan.name,
@@ -594,6 +632,16 @@ impl<'a> Supervisor<'a> {
             self.clean_up();
         }
         self.watch.on_beat(hb, Instant::now());
+    }
+
+    fn clean_up_successor(&self, name: &str, pid: u32) {
+        match ins_runtime::cleanup::cleanup_dead_nodes_of(self.domain, &[pid]) {
+            Ok(r) if !r.failed.is_empty() => {
+                tracing::warn!(stage = %name, "clean-up of a dead successor: {:?}", r.failed)
+            }
+            Ok(_) => {}
+            Err(e) => tracing::warn!(stage = %name, "clean-up of a dead successor: {e}"),
+        }
     }
 
     fn clean_up(&mut self) {
@@ -656,6 +704,14 @@ impl<'a> Supervisor<'a> {
                     restart_in,
                 } => {
                     self.carry(&name);
+                    if let Some((pid, _)) = self.successors.remove(&name)
+                        && restart_in.is_some()
+                    {
+                        // A successor that died before it was ready: its predecessor's node
+                        // stays (it holds the producer upstream, see `clean_up`), but its own
+                        // goes now, or the next successor finds no free publisher slot.
+                        self.clean_up_successor(&name, pid);
+                    }
                     // Timed while navigating: before, nothing is waiting for a solution.
                     if let (Some(_), Some(last)) = (restart_in, self.navigation.last) {
                         self.recovery
