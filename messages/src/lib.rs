@@ -45,11 +45,13 @@ pub enum StageId {
     Supervisor = 7,
     /// A diagnostic or test tool.
     Tool = 8,
+    /// GNSS/INS aiding (the error-state Kalman filter).
+    Aiding = 9,
 }
 
 impl StageId {
     /// All stage ids, in pipeline order.
-    pub const ALL: [StageId; 9] = [
+    pub const ALL: [StageId; 10] = [
         StageId::Unknown,
         StageId::Driver,
         StageId::Calibration,
@@ -59,6 +61,7 @@ impl StageId {
         StageId::Health,
         StageId::Supervisor,
         StageId::Tool,
+        StageId::Aiding,
     ];
 
     /// The id from its wire value; `None` for a value this version does not know.
@@ -78,6 +81,7 @@ impl StageId {
             StageId::Health => "health",
             StageId::Supervisor => "supervisor",
             StageId::Tool => "tool",
+            StageId::Aiding => "aiding",
         }
     }
 }
@@ -195,6 +199,10 @@ pub enum Mode {
     Navigate = 4,
     /// Stopped after a fault (see the health status).
     Fault = 5,
+    /// Heading from GNSS motion (a unit that cannot gyrocompass): the attitude is integrated
+    /// from the leveled one until the course over ground of a moving vehicle gives the
+    /// heading.
+    GnssHeading = 6,
 }
 
 impl Mode {
@@ -207,6 +215,7 @@ impl Mode {
             3 => Mode::Gyrocompassing,
             4 => Mode::Navigate,
             5 => Mode::Fault,
+            6 => Mode::GnssHeading,
             _ => return None,
         })
     }
@@ -220,6 +229,7 @@ impl Mode {
             Mode::Gyrocompassing => "gyrocompassing",
             Mode::Navigate => "navigate",
             Mode::Fault => "fault",
+            Mode::GnssHeading => "gnss_heading",
         }
     }
 }
@@ -241,7 +251,7 @@ pub const ALIGN_CHECKPOINT: u32 = 16;
 
 wire_type! {
     /// State of the alignment after one input sample.
-    pub struct AlignmentState as "ins::AlignmentState/v1" {
+    pub struct AlignmentState as "ins::AlignmentState/v2" {
         /// Header of the input sample it was computed from.
         pub header: Header,
         /// Current phase ([`Mode`] as `u32`).
@@ -264,8 +274,30 @@ wire_type! {
         pub reason: u32,
         /// Padding, zero.
         pub reserved: u32,
+        /// With [`ALIGN_HAS_STATE`]: latitude, longitude [rad], height [m] at this sample (the
+        /// heading from GNSS motion navigates from the fix that gave the heading).
+        pub position: [f64; 3],
+        /// With [`ALIGN_HAS_STATE`]: velocity East, North, Up [m/s] at this sample.
+        pub vel_enu: [f64; 3],
+        /// Sensor bias estimates of the alignment (gyro x, y, z [rad/s]; accelerometer x, y,
+        /// z [m/s²]), zero when it has none.
+        pub sensor_bias: [f64; 6],
+        /// 1σ of the position East, North, Up [m] (with [`ALIGN_HAS_STATE`]).
+        pub sigma_position: [f64; 3],
+        /// 1σ of the velocity East, North, Up [m/s] (with [`ALIGN_HAS_STATE`]).
+        pub sigma_velocity: [f64; 3],
+        /// 1σ of the gyro bias [rad/s] and of the accelerometer bias along the vertical
+        /// [m/s²] of `sensor_bias` (zero: unknown).
+        pub sigma_sensor: [f64; 2],
+        /// The rest the leveling came from: roll, pitch, heading [rad] and the mean specific
+        /// force, body [m/s²] (with [`ALIGN_HAS_STATE`]; the filter's tilt/bias correlation).
+        pub rest: [f64; 6],
     }
 }
+
+/// Alignment flag: `position`, `vel_enu` and their σ hold the navigation state at this sample
+/// (from GNSS), not the site at rest.
+pub const ALIGN_HAS_STATE: u32 = 32;
 
 wire_type! {
     /// Attitude after one strapdown update, and the specific-force velocity increment in the
@@ -305,7 +337,7 @@ pub const NAV_STATE_WORDS: usize = 64;
 
 wire_type! {
     /// Navigation solution, with the full internal state a restarted stage needs to resume.
-    pub struct NavSolution as "ins::NavSolution/v1" {
+    pub struct NavSolution as "ins::NavSolution/v2" {
         /// Header of the input sample.
         pub header: Header,
         /// Geodetic latitude [rad].
@@ -333,8 +365,28 @@ wire_type! {
         pub state_version: u32,
         /// Opaque mechanization state (see the navigation core), 8 × 8 words.
         pub state: [[f64; 8]; 8],
+        /// 1σ of the position East, North, Up [m] by the aiding filter (zero without aiding),
+        /// as of its last correction message at or before this sample.
+        pub sigma_enu: [f64; 3],
+        /// 1σ of the heading [rad] by the aiding filter (zero without aiding).
+        pub sigma_heading: f64,
+        /// `AIDING_*` status bits (zero without aiding).
+        pub aiding: u32,
+        /// Padding, zero.
+        pub reserved: u32,
+        /// Sample time since the last GNSS measurement the filter used [s] (0 while aided).
+        pub coasting_s: f64,
     }
 }
+
+/// Aiding status: a GNSS measurement was used within the coasting limit.
+pub const AIDING_AIDED: u32 = 1;
+/// Aiding status: no GNSS measurement used for longer than the coasting limit (an outage).
+pub const AIDING_COASTING: u32 = 2;
+/// Aiding status: the stationary detector holds (zero-velocity updates).
+pub const AIDING_STATIONARY: u32 = 4;
+/// Aiding status: the solution is aided at all (the filter runs).
+pub const AIDING_ON: u32 = 8;
 
 /// Mode command flag: `attitude`/`position`/`velocity` carry the initial state to start from.
 pub const CMD_HAS_INITIAL_STATE: u32 = 1;
@@ -363,7 +415,7 @@ wire_type! {
 wire_type! {
     /// A mode command from the supervisor. `header.imu_seq` is the first IMU sample the
     /// command applies to.
-    pub struct ModeCommand as "ins::ModeCommand/v1" {
+    pub struct ModeCommand as "ins::ModeCommand/v2" {
         /// Header; `imu_seq` is the first IMU sample the command applies to.
         pub header: Header,
         /// Increasing command number.
@@ -378,6 +430,21 @@ wire_type! {
         pub position: [f64; 3],
         /// Initial velocity East, North, Up [m/s].
         pub vel_enu: [f64; 3],
+        /// Initial sensor bias estimates (gyro x, y, z [rad/s]; accelerometer x, y, z [m/s²]):
+        /// the attitude stage compensates them from the first sample navigated.
+        pub sensor_bias: [f64; 6],
+        /// 1σ of the initial roll, pitch, heading [rad] (zero: unknown, the filter's default).
+        pub sigma_attitude: [f64; 3],
+        /// 1σ of the initial position East, North, Up [m] (zero: unknown).
+        pub sigma_position: [f64; 3],
+        /// 1σ of the initial velocity East, North, Up [m/s] (zero: unknown).
+        pub sigma_velocity: [f64; 3],
+        /// 1σ of the initial gyro bias [rad/s] and vertical accelerometer bias [m/s²] (zero:
+        /// unknown).
+        pub sigma_sensor: [f64; 2],
+        /// The rest of the leveling: roll, pitch, heading [rad], mean specific force, body
+        /// [m/s²] (zero: none).
+        pub rest: [f64; 6],
     }
 }
 
@@ -390,6 +457,107 @@ wire_type! {
         pub height: f64,
         /// 1σ of the measurement [m].
         pub sigma: f64,
+    }
+}
+
+/// GNSS fix flag: `vel_enu` holds a velocity (horizontal at least).
+pub const GNSS_HAS_VELOCITY: u32 = 1;
+/// GNSS fix flag: the velocity's Up component is measured too.
+pub const GNSS_HAS_VERTICAL_VELOCITY: u32 = 2;
+/// GNSS fix flag: `sigma_enu` holds the receiver's position σ.
+pub const GNSS_HAS_SIGMA: u32 = 4;
+/// GNSS fix flag: `sigma_vel_enu` holds the receiver's velocity σ.
+pub const GNSS_HAS_VELOCITY_SIGMA: u32 = 8;
+
+/// GNSS fix quality (the `quality` field): unknown or other.
+pub const GNSS_QUALITY_OTHER: u32 = 0;
+/// GNSS fix quality: RTK fixed.
+pub const GNSS_QUALITY_FIXED: u32 = 1;
+/// GNSS fix quality: RTK float.
+pub const GNSS_QUALITY_FLOAT: u32 = 2;
+/// GNSS fix quality: SBAS.
+pub const GNSS_QUALITY_SBAS: u32 = 3;
+/// GNSS fix quality: differential (DGPS).
+pub const GNSS_QUALITY_DGPS: u32 = 4;
+/// GNSS fix quality: single point.
+pub const GNSS_QUALITY_SINGLE: u32 = 5;
+/// GNSS fix quality: precise point positioning.
+pub const GNSS_QUALITY_PPP: u32 = 6;
+
+wire_type! {
+    /// A GNSS fix as the aiding stage takes it, in the IMU's time scale.
+    pub struct GnssFix as "ins::GnssFix/v1" {
+        /// Header; `sensor_time_ns` is the fix's time of validity on the IMU's time scale, and
+        /// `imu_seq` the first IMU sample published after it (a replay interleaves the fixes
+        /// with the IMU samples by time, so any consumer sees them at the same sample).
+        pub header: Header,
+        /// Geodetic latitude [rad].
+        pub lat: f64,
+        /// Longitude [rad].
+        pub lon: f64,
+        /// Height above the ellipsoid [m].
+        pub height: f64,
+        /// Position 1σ East, North, Up [m] (with [`GNSS_HAS_SIGMA`]).
+        pub sigma_enu: [f64; 3],
+        /// Velocity East, North, Up [m/s] (with [`GNSS_HAS_VELOCITY`]).
+        pub vel_enu: [f64; 3],
+        /// Velocity 1σ East, North, Up [m/s] (with [`GNSS_HAS_VELOCITY_SIGMA`]).
+        pub sigma_vel_enu: [f64; 3],
+        /// `GNSS_QUALITY_*`.
+        pub quality: u32,
+        /// `GNSS_*` flags.
+        pub flags: u32,
+        /// Satellites used (0: unknown).
+        pub satellites: u32,
+        /// Padding, zero.
+        pub reserved: u32,
+        /// Line of the source file (0: a live source).
+        pub source_line: u64,
+    }
+}
+
+/// Aiding correction flag: the item carries a correction to apply (else only `valid_through`
+/// and the status).
+pub const CORRECTION_APPLY: u32 = 1;
+
+wire_type! {
+    /// A correction of the aiding filter for the attitude and navigation stages, or only the
+    /// promise that no other correction comes for samples up to `valid_through`. A stage
+    /// processes sample k only once it holds an item with `valid_through >= k` (or the end of
+    /// the stream), and applies a correction after its own step of sample `header.imu_seq`, so
+    /// the corrections fall on the same samples at any replay speed.
+    pub struct AidingCorrection as "ins::AidingCorrection/v1" {
+        /// Header; `imu_seq` is the sample after whose step the correction applies.
+        pub header: Header,
+        /// The sample at which the filter computed it.
+        pub computed_at: u64,
+        /// No correction but those published applies at any sample up to this one.
+        pub valid_through: u64,
+        /// `CORRECTION_*` flags.
+        pub flags: u32,
+        /// `AIDING_*` status at `computed_at`.
+        pub status: u32,
+        /// Position error East, North, Up [m] (estimated minus true: removed).
+        pub dr_enu: [f64; 3],
+        /// Velocity error East, North, Up [m/s].
+        pub dv_enu: [f64; 3],
+        /// Attitude error φ, ENU [rad]: the true attitude is the computed one turned on the
+        /// left by this rotation vector.
+        pub phi: [f64; 3],
+        /// Residual gyro bias [rad/s], body.
+        pub gyro_bias: [f64; 3],
+        /// Residual accelerometer bias [m/s²], body.
+        pub accel_bias: [f64; 3],
+        /// Residual gyro scale factor error, body axes.
+        pub gyro_scale: [f64; 3],
+        /// Residual accelerometer scale factor error, body axes.
+        pub accel_scale: [f64; 3],
+        /// Position 1σ East, North, Up [m] at `computed_at`.
+        pub sigma_enu: [f64; 3],
+        /// Heading 1σ [rad] at `computed_at`.
+        pub sigma_heading: f64,
+        /// Sample time since the last GNSS measurement used [s].
+        pub coasting_s: f64,
     }
 }
 
@@ -599,7 +767,7 @@ pub const PROBLEM_DROPPED: u32 = 16;
 pub const PROBLEM_LATENCY: u32 = 32;
 
 /// Number of stage slots in [`HealthStatus`], indexed by [`StageId`] as `usize`.
-pub const HEALTH_STAGE_SLOTS: usize = 9;
+pub const HEALTH_STAGE_SLOTS: usize = 10;
 
 wire_type! {
     /// Health of one stage as seen by the health monitor.
@@ -679,6 +847,8 @@ stamped!(
     NavSolution,
     ModeCommand,
     HeightAiding,
+    GnssFix,
+    AidingCorrection,
     Heartbeat,
     HealthStatus,
     TruthSample,
@@ -701,6 +871,8 @@ mod tests {
             NavSolution::FINGERPRINT,
             ModeCommand::FINGERPRINT,
             HeightAiding::FINGERPRINT,
+            GnssFix::FINGERPRINT,
+            AidingCorrection::FINGERPRINT,
             TruthSample::FINGERPRINT,
             Heartbeat::FINGERPRINT,
             HealthStatus::FINGERPRINT,

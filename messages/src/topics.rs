@@ -15,8 +15,8 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::Stamped;
 use crate::layout::Layout;
 use crate::{
-    AlignmentState, AttitudeSample, Checkpoint, CorrectedImu, HealthStatus, Heartbeat,
-    HeightAiding, ModeCommand, NavSolution, RawImu, TruthSample,
+    AidingCorrection, AlignmentState, AttitudeSample, Checkpoint, CorrectedImu, GnssFix,
+    HealthStatus, Heartbeat, HeightAiding, ModeCommand, NavSolution, RawImu, TruthSample,
 };
 
 /// How a publisher treats a subscriber whose buffer is full.
@@ -161,6 +161,17 @@ topics! {
     HeightAidingTopic: HeightAiding = TopicSpec {
         order: Order::StreamSeq,
         ..data_spec("aiding/height")
+    };
+    /// GNSS fixes, interleaved in time with the IMU samples; several may fall on one sample.
+    GnssTopic: GnssFix = TopicSpec {
+        order: Order::StreamSeq,
+        ..data_spec("aiding/gnss")
+    };
+    /// The aiding filter's corrections and promises (`valid_through`) to attitude and
+    /// navigation.
+    AidingCorrectionTopic: AidingCorrection = TopicSpec {
+        order: Order::StreamSeq,
+        ..data_spec("aiding/correction")
     };
     /// Truth of simulated samples.
     TruthTopic: TruthSample = data_spec("truth/state");

@@ -61,6 +61,20 @@ fn block(x: &StateVector, i: usize) -> Vector3<f64> {
 }
 
 impl Correction {
+    /// From δr, δv, φ, b_g, b_a, s_g, s_a as plain arrays (the wire form).
+    pub fn from_arrays(v: &[[f64; 3]; 7]) -> Self {
+        let x = |i: usize| Vector3::from(v[i]);
+        Correction {
+            dr_enu: x(0),
+            dv_enu: x(1),
+            phi: x(2),
+            gyro_bias: x(3),
+            accel_bias: x(4),
+            gyro_scale: x(5),
+            accel_scale: x(6),
+        }
+    }
+
     /// The correction held in an error-state vector.
     pub fn from_vector(x: &StateVector) -> Self {
         Correction {

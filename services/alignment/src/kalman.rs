@@ -293,7 +293,7 @@ impl KalmanAligner {
         match self.phase {
             Phase::CoarseLeveling => self.analytic_heading_sigma(self.coarse.t),
             Phase::FineLeveling => self.heading_sigma_start,
-            Phase::Gyrocompassing => self.p[(PHI_U, PHI_U)]
+            Phase::Gyrocompassing | Phase::GnssHeading => self.p[(PHI_U, PHI_U)]
                 .max(0.0)
                 .sqrt()
                 .min(std::f64::consts::PI),
@@ -315,6 +315,8 @@ impl KalmanAligner {
             converged,
             motion: self.motion,
             heading_limitation: self.limitation,
+            nav: None,
+            sensor_bias: [0.0; 6],
         }
     }
 
@@ -327,7 +329,7 @@ impl KalmanAligner {
             Phase::FineLeveling => {
                 self.t_phase >= self.cfg.fine_time_s && self.residual < FINE_RESIDUAL_MAX
             }
-            Phase::Gyrocompassing => {
+            Phase::Gyrocompassing | Phase::GnssHeading => {
                 let sigma = self.heading_sigma();
                 let sigma_change = self.sigma_history.rate().abs() * HEADING_WINDOW_S;
                 !self.refused()
@@ -601,7 +603,7 @@ impl FineAligner for KalmanAligner {
             Phase::CoarseLeveling => {
                 coarse_step(&mut self.coarse, &mut self.q, self.motion.is_some(), s);
             }
-            Phase::FineLeveling | Phase::Gyrocompassing => {
+            Phase::FineLeveling | Phase::Gyrocompassing | Phase::GnssHeading => {
                 let (pth, pv) = self.prev.unwrap_or((th, dv));
                 let q_before = self.q;
                 let dv_n = propagate(&mut self.q, &self.w_ie, &th, &dv, &pth, &pv, dt);

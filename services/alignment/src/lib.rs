@@ -37,6 +37,7 @@ mod common;
 mod detector;
 
 mod kalman;
+pub mod gnss_heading;
 pub mod logic;
 mod loops;
 pub mod process;
@@ -52,6 +53,7 @@ pub use common::{coarse_attitude, naive_average_attitude};
 pub use detector::MotionThresholds;
 pub use kalman::KalmanAligner;
 pub use loops::{LoopAligner, loop_gains};
+pub use gnss_heading::{GnssHeadingAligner, HeadingFix};
 
 /// Latitude beyond which gyrocompassing is flagged degraded [rad] (80°).
 pub const DEGRADED_LATITUDE: f64 = 80.0 * std::f64::consts::PI / 180.0;
@@ -89,6 +91,8 @@ pub enum Phase {
     FineLeveling,
     /// Azimuth loop.
     Gyrocompassing,
+    /// Heading from GNSS motion ([`GnssHeadingAligner`]).
+    GnssHeading,
 }
 
 impl Phase {
@@ -98,6 +102,7 @@ impl Phase {
             Phase::CoarseLeveling => "coarse_leveling",
             Phase::FineLeveling => "fine_leveling",
             Phase::Gyrocompassing => "gyrocompassing",
+            Phase::GnssHeading => "gnss_heading",
         }
     }
 }
@@ -214,6 +219,28 @@ pub struct AlignmentReport {
     pub motion: Option<MotionReason>,
     /// The heading is degraded (high latitude) or refused (near the pole).
     pub heading_limitation: Option<HeadingLimitation>,
+    /// The navigation state at this sample when the alignment gives one (the heading from
+    /// GNSS motion navigates from the fix that gave the heading).
+    pub nav: Option<AlignedNav>,
+    /// Sensor bias estimates (gyro [rad/s], accelerometer [m/s²]; zero when none).
+    pub sensor_bias: [f64; 6],
+}
+
+/// A navigation state an aligner gives with its attitude.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AlignedNav {
+    /// Latitude, longitude [rad], height [m].
+    pub position: [f64; 3],
+    /// Velocity East, North, Up [m/s].
+    pub vel_enu: [f64; 3],
+    /// Position 1σ East, North, Up [m].
+    pub sigma_position: [f64; 3],
+    /// Velocity 1σ East, North, Up [m/s].
+    pub sigma_velocity: [f64; 3],
+    /// 1σ of the gyro bias [rad/s] and of the vertical accelerometer bias [m/s²].
+    pub sigma_sensor: [f64; 2],
+    /// The rest of the leveling: roll, pitch, heading [rad], mean specific force [m/s²].
+    pub rest: [f64; 6],
 }
 
 impl AlignmentReport {
@@ -320,8 +347,8 @@ pub trait FineAligner: Send {
     fn phase(&self) -> Phase;
 }
 
-/// The names [`aligner_by_name`] knows.
-pub const ALIGNER_NAMES: &[&str] = &["loop", "kalman"];
+/// The names [`aligner_by_name`] knows (and `"gnss"`, [`AnyAligner::gnss`]).
+pub const ALIGNER_NAMES: &[&str] = &["loop", "kalman", "gnss"];
 
 /// Unknown aligner name.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -351,6 +378,8 @@ pub enum AnyAligner {
     Loop(Box<LoopAligner>),
     /// [`KalmanAligner`].
     Kalman(Box<KalmanAligner>),
+    /// [`GnssHeadingAligner`].
+    Gnss(Box<GnssHeadingAligner>),
 }
 
 impl AnyAligner {
@@ -369,11 +398,33 @@ impl AnyAligner {
         }
     }
 
+    /// The heading-from-GNSS aligner.
+    pub fn gnss(
+        site: Site,
+        config: AlignmentConfig,
+        heading: ins_aiding::drive::DriveConfig,
+    ) -> AnyAligner {
+        AnyAligner::Gnss(Box::new(GnssHeadingAligner::new(site, config, heading)))
+    }
+
+    /// Takes a GNSS fix (only the heading-from-GNSS aligner uses them).
+    pub fn on_fix(&mut self, fix: HeadingFix) {
+        if let AnyAligner::Gnss(a) = self {
+            a.on_fix(fix);
+        }
+    }
+
+    /// Whether the aligner takes GNSS fixes (and must wait for them).
+    pub fn uses_gnss(&self) -> bool {
+        matches!(self, AnyAligner::Gnss(_))
+    }
+
     /// The site the aligner was built for.
     pub fn site(&self) -> &Site {
         match self {
             AnyAligner::Loop(a) => a.site(),
             AnyAligner::Kalman(a) => a.site(),
+            AnyAligner::Gnss(a) => a.site(),
         }
     }
 
@@ -382,6 +433,7 @@ impl AnyAligner {
         match self {
             AnyAligner::Loop(a) => a.config(),
             AnyAligner::Kalman(a) => a.config(),
+            AnyAligner::Gnss(a) => a.config(),
         }
     }
 
@@ -389,6 +441,7 @@ impl AnyAligner {
         match self {
             AnyAligner::Loop(a) => a.as_ref(),
             AnyAligner::Kalman(a) => a.as_ref(),
+            AnyAligner::Gnss(a) => a.as_ref(),
         }
     }
 
@@ -396,6 +449,7 @@ impl AnyAligner {
         match self {
             AnyAligner::Loop(a) => a.as_mut(),
             AnyAligner::Kalman(a) => a.as_mut(),
+            AnyAligner::Gnss(a) => a.as_mut(),
         }
     }
 }

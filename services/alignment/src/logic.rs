@@ -38,6 +38,7 @@ pub fn phase_mode(phase: Phase) -> Mode {
         Phase::CoarseLeveling => Mode::CoarseLeveling,
         Phase::FineLeveling => Mode::FineLeveling,
         Phase::Gyrocompassing => Mode::Gyrocompassing,
+        Phase::GnssHeading => Mode::GnssHeading,
     }
 }
 
@@ -47,6 +48,7 @@ pub fn mode_directive(mode: u32) -> Option<Directive> {
         Mode::CoarseLeveling => Directive::Phase(Phase::CoarseLeveling),
         Mode::FineLeveling => Directive::Phase(Phase::FineLeveling),
         Mode::Gyrocompassing => Directive::Phase(Phase::Gyrocompassing),
+        Mode::GnssHeading => Directive::Phase(Phase::GnssHeading),
         Mode::Navigate | Mode::Idle | Mode::Fault => Directive::Finish,
     })
 }
@@ -56,6 +58,9 @@ pub fn mode_directive(mode: u32) -> Option<Directive> {
 /// limitation's code, else 0.
 pub fn alignment_state(report: &AlignmentReport, header: Header, extra: u32) -> AlignmentState {
     let mut flags = extra;
+    if report.nav.is_some() {
+        flags |= ins_messages::ALIGN_HAS_STATE;
+    }
     if report.converged {
         flags |= ALIGN_CONVERGED;
     }
@@ -85,6 +90,13 @@ pub fn alignment_state(report: &AlignmentReport, header: Header, extra: u32) -> 
         time_in_phase: report.time_in_phase,
         reason,
         reserved: 0,
+        position: report.nav.map_or([0.0; 3], |n| n.position),
+        vel_enu: report.nav.map_or([0.0; 3], |n| n.vel_enu),
+        sensor_bias: report.sensor_bias,
+        sigma_position: report.nav.map_or([0.0; 3], |n| n.sigma_position),
+        sigma_velocity: report.nav.map_or([0.0; 3], |n| n.sigma_velocity),
+        sigma_sensor: report.nav.map_or([0.0; 2], |n| n.sigma_sensor),
+        rest: report.nav.map_or([0.0; 6], |n| n.rest),
     }
 }
 
@@ -243,6 +255,11 @@ pub struct AlignmentLogic {
     overflowed: u64,
     /// Stale commands so far.
     ignored_commands: u64,
+    /// `stream_seq` of the last GNSS fix handed to the aligner (a successor's GNSS input
+    /// resumes after it: the fixes held but not handed over come again from the history).
+    gnss_consumed: Option<u64>,
+    /// The GNSS stream ended (and its end was taken).
+    gnss_ended: bool,
 }
 
 impl AlignmentLogic {
@@ -256,7 +273,51 @@ impl AlignmentLogic {
             invalid: 0,
             overflowed: 0,
             ignored_commands: 0,
+            gnss_consumed: None,
+            gnss_ended: false,
         }
+    }
+
+    /// Hands a GNSS fix (or the end of their stream) to the aligner.
+    pub fn on_fix(&mut self, fix: &ins_messages::GnssFix) {
+        self.gnss_consumed = Some(fix.header.stream_seq);
+        if fix.header.is_end_of_stream() {
+            self.gnss_ended = true;
+            return;
+        }
+        let has = |flag: u32| fix.flags & flag != 0;
+        let quality = match fix.quality {
+            ins_messages::GNSS_QUALITY_FIXED => ins_aiding::GnssQuality::Fixed,
+            ins_messages::GNSS_QUALITY_FLOAT => ins_aiding::GnssQuality::Float,
+            ins_messages::GNSS_QUALITY_DGPS => ins_aiding::GnssQuality::Dgps,
+            _ => ins_aiding::GnssQuality::Single,
+        };
+        self.aligner.on_fix(crate::HeadingFix {
+            t_ns: fix.header.sensor_time_ns,
+            position: [fix.lat, fix.lon, fix.height],
+            sigma_enu: if has(ins_messages::GNSS_HAS_SIGMA) {
+                fix.sigma_enu
+            } else {
+                [10.0; 3]
+            },
+            vel_enu: has(ins_messages::GNSS_HAS_VELOCITY).then_some(fix.vel_enu),
+            sigma_vel_enu: if has(ins_messages::GNSS_HAS_VELOCITY_SIGMA) {
+                fix.sigma_vel_enu
+            } else {
+                [0.1; 3]
+            },
+            quality,
+        });
+    }
+
+    /// Where a successor's GNSS input resumes (`stream_seq` of the last fix handed over).
+    pub fn gnss_consumed(&self) -> Option<u64> {
+        self.gnss_consumed
+    }
+
+    /// Whether the GNSS stream's end was taken.
+    pub fn gnss_ended(&self) -> bool {
+        self.gnss_ended
     }
 
     /// The aligner.

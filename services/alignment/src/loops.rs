@@ -177,7 +177,7 @@ impl LoopAligner {
         match self.phase {
             Phase::CoarseLeveling => self.analytic_heading_sigma(self.coarse.t),
             Phase::FineLeveling => self.heading_sigma_start,
-            Phase::Gyrocompassing => {
+            Phase::Gyrocompassing | Phase::GnssHeading => {
                 let wg = self.cfg.gyrocompass_bandwidth;
                 let floor = self.heading_floor();
                 // Noise and rocking seen in the loop output: the spread of the heading over
@@ -210,6 +210,8 @@ impl LoopAligner {
             converged,
             motion: self.motion,
             heading_limitation: self.limitation,
+            nav: None,
+            sensor_bias: [0.0; 6],
         }
     }
 
@@ -222,7 +224,7 @@ impl LoopAligner {
             Phase::FineLeveling => {
                 self.t_phase >= self.cfg.fine_time_s && self.residual < FINE_RESIDUAL_MAX
             }
-            Phase::Gyrocompassing => {
+            Phase::Gyrocompassing | Phase::GnssHeading => {
                 let settle = 5.0 / self.cfg.gyrocompass_bandwidth;
                 let rate = self.history.rate();
                 self.limitation
@@ -357,7 +359,7 @@ impl FineAligner for LoopAligner {
             Phase::CoarseLeveling => {
                 coarse_step(&mut self.coarse, &mut self.q, self.motion.is_some(), s);
             }
-            Phase::FineLeveling | Phase::Gyrocompassing => {
+            Phase::FineLeveling | Phase::Gyrocompassing | Phase::GnssHeading => {
                 let (pth, pv) = self.prev.unwrap_or((th, dv));
                 let q_before = self.q;
                 let dv_n = propagate(&mut self.q, &self.w_ie, &th, &dv, &pth, &pv, dt);

@@ -16,9 +16,9 @@ use std::collections::VecDeque;
 use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
-use ins_messages::topics::{AlignmentTopic, CorrectedImuTopic, ModeCommandTopic};
-use ins_messages::{CorrectedImu, Header, ModeCommand, StageId, StageState};
-use ins_runtime::{Flow, Input, Output, RunEnd, Stage, StageArgs};
+use ins_messages::topics::{AlignmentTopic, CorrectedImuTopic, GnssTopic, ModeCommandTopic};
+use ins_messages::{CorrectedImu, GnssFix, Header, ModeCommand, StageId, StageState};
+use ins_runtime::{Flow, Input, InputPosition, Output, RunEnd, Stage, StageArgs, Wakeable};
 
 use crate::logic::{AlignmentLogic, CommandEvent, STATE_FORMAT, Taken};
 use crate::sequencer::Sequencer;
@@ -72,6 +72,11 @@ pub struct Cli {
     /// Fine aligner implementation.
     #[arg(long, default_value = "loop", value_parser = clap::builder::PossibleValuesParser::new(ALIGNER_NAMES))]
     pub aligner: String,
+    /// With `--aligner gnss`: the aiding stage's configuration (JSON of
+    /// `ins_aiding::drive::DriveConfig`, as `ins-aiding --config`): its alignment, noise,
+    /// antenna lever arm and GNSS velocity timing.
+    #[arg(long, value_name = "JSON")]
+    pub gnss_config: Option<String>,
     /// Sensor grade: sets the expected residual biases behind the reported 1σ.
     #[arg(long, value_enum, default_value_t = GradeArg::Navigation)]
     pub grade: GradeArg,
@@ -133,6 +138,10 @@ struct Worker {
     capacity: usize,
     supervisor_gone_logged: bool,
     checkpoint_failures: u64,
+    /// GNSS fixes received and not yet handed to the aligner (`--aligner gnss`).
+    fixes: VecDeque<GnssFix>,
+    /// Whether the aligner takes GNSS fixes: a sample waits until the fixes are known past it.
+    uses_gnss: bool,
 }
 
 impl Worker {
@@ -184,6 +193,9 @@ impl Worker {
     ) -> Result<Option<Header>, BoxError> {
         let mut unwoken = 0u32;
         while let Some(&s) = self.ring.front() {
+            if self.uses_gnss && !self.hand_over_fixes(s.header.imu_seq) {
+                break;
+            }
             let o = self.logic.take(&s);
             if o.taken == Taken::Hold {
                 break;
@@ -230,6 +242,22 @@ impl Worker {
             out.wake()?;
         }
         Ok(None)
+    }
+}
+
+impl Worker {
+    /// Hands the fixes published before sample `k` to the aligner; false while it is not yet
+    /// known whether more come before it (the fixes' stream has not passed `k`).
+    fn hand_over_fixes(&mut self, k: u64) -> bool {
+        while let Some(f) = self.fixes.front() {
+            if f.header.is_end_of_stream() || f.header.imu_seq <= k {
+                let f = self.fixes.pop_front().expect("front");
+                self.logic.on_fix(&f);
+            } else {
+                return true;
+            }
+        }
+        self.logic.gnss_ended()
     }
 }
 
@@ -296,7 +324,16 @@ type BoxError = Box<dyn std::error::Error + Send + Sync>;
 /// The stage logic, fresh, from the command line (also for the in-process composition).
 pub fn fresh_logic(cli: &Cli) -> Result<AlignmentLogic, Box<dyn std::error::Error>> {
     let site = Site::from_degrees(cli.lat, cli.lon, cli.height);
-    let aligner = AnyAligner::by_name(&cli.aligner, site, cli.grade.config())?;
+    let aligner = match cli.aligner.as_str() {
+        "gnss" => {
+            let drive: ins_aiding::drive::DriveConfig = match &cli.gnss_config {
+                Some(j) => serde_json::from_str(j).map_err(|e| format!("--gnss-config: {e}"))?,
+                None => ins_aiding::drive::DriveConfig::consumer_car(),
+            };
+            AnyAligner::gnss(site, cli.grade.config(), drive)
+        }
+        name => AnyAligner::by_name(name, site, cli.grade.config())?,
+    };
     Ok(AlignmentLogic::new(
         aligner,
         Sequencer::new(cli.checkpoint_s)?,
@@ -312,6 +349,10 @@ pub fn run(cli: &Cli) -> Result<RunEnd, Box<dyn std::error::Error>> {
     let output = stage.publisher::<AlignmentTopic>()?;
     let corrected: Input<CorrectedImuTopic> = stage.subscriber()?;
     let modes: Input<ModeCommandTopic> = stage.subscriber()?;
+    let gnss: Option<Input<GnssTopic>> = match fresh.aligner().uses_gnss() {
+        true => Some(stage.subscriber()?),
+        false => None,
+    };
     let mut logic = match stage.restore::<AlignmentLogic>(STATE_FORMAT)? {
         Some(restored) => {
             restored.state.check_resumes(&fresh)?;
@@ -329,6 +370,14 @@ pub fn run(cli: &Cli) -> Result<RunEnd, Box<dyn std::error::Error>> {
     let timeout = Duration::from_secs_f64(cli.connect_timeout_s);
     corrected.connect(timeout)?;
     modes.connect(timeout)?;
+    if let Some(g) = &gnss {
+        // The fixes held but not handed over come again from the history.
+        g.set_position(logic.gnss_consumed().map(|seq| InputPosition {
+            key: seq,
+            stream_seq: seq,
+        }));
+        g.connect(timeout)?;
+    }
     stage.set_state(StageState::Ready);
     stage.wait_for_consumers(&[&output], timeout)?;
     if let Some(r) = logic.take_unpublished() {
@@ -349,8 +398,14 @@ pub fn run(cli: &Cli) -> Result<RunEnd, Box<dyn std::error::Error>> {
         capacity,
         supervisor_gone_logged: false,
         checkpoint_failures: 0,
+        fixes: VecDeque::new(),
+        uses_gnss: gnss.is_some(),
     };
-    let end = stage.run(&[&corrected, &modes], |wake| {
+    let mut wakeables: Vec<&dyn Wakeable> = vec![&corrected, &modes];
+    if let Some(g) = &gnss {
+        wakeables.push(g);
+    }
+    let end = stage.run(&wakeables, |wake| {
         let mut finished;
         loop {
             // Take input only up to a small high-water mark: while a checkpoint waits for
@@ -366,6 +421,12 @@ pub fn run(cli: &Cli) -> Result<RunEnd, Box<dyn std::error::Error>> {
             while let Some(c) = modes.receive()? {
                 w.command(&stage, &c);
                 progressed = true;
+            }
+            if let Some(g) = &gnss {
+                while let Some(f) = g.receive()? {
+                    w.fixes.push_back(f);
+                    progressed = true;
+                }
             }
             let before = w.ring.len();
             finished = w.process(&stage, &corrected, &output)?;

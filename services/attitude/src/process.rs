@@ -5,9 +5,11 @@ use std::time::{Duration, Instant};
 
 use clap::{Parser, ValueEnum};
 use ins_messages::StageId;
-use ins_messages::topics::{AttitudeTopic, CorrectedImuTopic, ModeCommandTopic, NavigationTopic};
+use ins_messages::topics::{
+    AidingCorrectionTopic, AttitudeTopic, CorrectedImuTopic, ModeCommandTopic, NavigationTopic,
+};
 use ins_navmath::{ConingOrder, StrapdownConfig};
-use ins_runtime::{Flow, Input, Output, Restored, RunEnd, Stage, StageArgs, Wake};
+use ins_runtime::{Flow, Input, Output, Restored, RunEnd, Stage, StageArgs, Wake, Wakeable};
 use ins_stagekit::{MechanizationArg, publish_checkpoint, start_up};
 
 pub use ins_stagekit::ProcessError;
@@ -79,6 +81,11 @@ pub struct Cli {
     /// Longest wait for a needed navigation solution before the stage fails [ms].
     #[arg(long, default_value_t = 10_000)]
     pub feedback_timeout_ms: u64,
+    /// Aided run: take the corrections of ins-aiding (ins/v1/aiding/correction), whose lag D
+    /// [samples] this is (must match its --lag); sample k waits until they are known up to k.
+    /// Needs the local-level mechanization.
+    #[arg(long, value_name = "D")]
+    pub aiding_lag: Option<u64>,
     /// When the first sample available is later than the commanded start (a restarted stage
     /// without a checkpoint whose upstream no longer has the samples from the start): longest
     /// wait before starting from the command's state at that sample [ms].
@@ -100,6 +107,18 @@ pub struct FeedbackTimeout {
     pub timeout_ms: u64,
 }
 
+/// The aiding stage's corrections did not come in time.
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "no aiding correction covers sample {imu_seq} within {timeout_ms} ms: is ins-aiding running in this domain?"
+)]
+pub struct CorrectionTimeout {
+    /// The held sample.
+    pub imu_seq: u64,
+    /// The bound.
+    pub timeout_ms: u64,
+}
+
 type HandlerError = Box<dyn std::error::Error + Send + Sync>;
 
 /// The stage logic's options from the command line (also for the in-process composition).
@@ -111,6 +130,7 @@ pub fn options(cli: &Cli) -> AttitudeOptions {
             ..StrapdownConfig::default()
         },
         feedback_lag: cli.feedback_lag as usize,
+        aiding_lag: cli.aiding_lag,
         ..AttitudeOptions::default()
     }
 }
@@ -123,6 +143,16 @@ pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
     let imu = stage.subscriber::<CorrectedImuTopic>()?;
     let commands = stage.subscriber::<ModeCommandTopic>()?;
     let navigation = stage.subscriber::<NavigationTopic>()?;
+    let corrections = match cli.aiding_lag {
+        Some(_) => Some(stage.subscriber::<AidingCorrectionTopic>()?),
+        None => None,
+    };
+    let mut inputs: Vec<&dyn Wakeable> = vec![&imu, &commands, &navigation];
+    let mut connect: Vec<&dyn ins_stagekit::Connect> = vec![&imu, &commands, &navigation];
+    if let Some(c) = &corrections {
+        inputs.push(c);
+        connect.push(c);
+    }
     let logic = start_up(
         &stage,
         CHECKPOINT_FORMAT,
@@ -130,7 +160,7 @@ pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
             Some(r) => Ok(AttitudeStage::from_checkpoint(opts, &r.state)?),
             None => Ok(AttitudeStage::new(opts)),
         },
-        &[&imu, &commands, &navigation],
+        &connect,
         &[&output],
         Duration::from_millis(cli.connect_timeout_ms),
     )?;
@@ -141,11 +171,12 @@ pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
         imu: &imu,
         commands: &commands,
         navigation: &navigation,
+        corrections: corrections.as_ref(),
         logic,
         waiting_since: None,
         logged_too_large: false,
     };
-    let end = stage.run(&[&imu, &commands, &navigation], |wake| runner.on_wake(wake))?;
+    let end = stage.run(&inputs, |wake| runner.on_wake(wake))?;
     Ok(end)
 }
 
@@ -157,6 +188,7 @@ struct Runner<'a> {
     imu: &'a Input<CorrectedImuTopic>,
     commands: &'a Input<ModeCommandTopic>,
     navigation: &'a Input<NavigationTopic>,
+    corrections: Option<&'a Input<AidingCorrectionTopic>>,
     logic: AttitudeStage,
     waiting_since: Option<Instant>,
     logged_too_large: bool,
@@ -202,6 +234,15 @@ impl Runner<'_> {
                     self.waiting_since = None;
                 }
             }
+            Progress::NeedCorrection { imu_seq } => {
+                let since = *self.waiting_since.get_or_insert_with(Instant::now);
+                if since.elapsed() >= Duration::from_millis(self.cli.feedback_timeout_ms) {
+                    return Err(Box::new(CorrectionTimeout {
+                        imu_seq,
+                        timeout_ms: self.cli.feedback_timeout_ms,
+                    }));
+                }
+            }
             Progress::Waiting | Progress::Cut { .. } => self.waiting_since = None,
         }
         Ok(Flow::Continue)
@@ -215,6 +256,11 @@ impl Runner<'_> {
         loop {
             while let Some(sol) = self.navigation.receive()? {
                 self.logic.on_navigation(&sol);
+            }
+            if let Some(c) = self.corrections {
+                while let Some(item) = c.receive()? {
+                    self.logic.on_correction(&item);
+                }
             }
             let mut input_empty = false;
             while self.logic.can_accept_imu() {

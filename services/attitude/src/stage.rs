@@ -16,6 +16,11 @@
 //!   predictor, the feedback entries still needed (the latest one ≤ k + 1 − L and all newer
 //!   ones), the initial navigation state, the start. A successor resumes exactly there with
 //!   [`AttitudeStage::from_checkpoint`] and the samples after k.
+//! - Aided (`AttitudeOptions::aiding_lag`): sample k waits until the aiding stage's
+//!   corrections are known up to k ([`ins_stagekit::aiding::CorrectionQueue`]); the increments
+//!   are compensated with the accumulated sensor estimates, and a correction due at k turns the
+//!   attitude by its φ after the step, before the sample is published (the local-level
+//!   mechanization only: the filter's frame).
 //! - A fresh successor (no checkpoint) starts again at s and recomputes exactly; only if the
 //!   samples from s are gone (the first one is later) does the process, after a bound, start
 //!   from the command's state at the first available sample
@@ -31,7 +36,9 @@ use ins_navmath::{
     AttitudeState, AttitudeUpdate, FrameRatePredictor, NavigationState, NavigationUpdate,
     StrapdownConfig,
 };
+use ins_aiding::ImuCompensation;
 pub use ins_stagekit::StageError;
+use ins_stagekit::aiding::CorrectionQueue;
 use ins_stagekit::{NavigateStart as Start, is_cut};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -57,6 +64,8 @@ pub struct AttitudeOptions {
     /// still be in upstream's resend history (4096 samples) when a successor resumes, so this
     /// stays well below it.
     pub running_capacity: usize,
+    /// Aided by the aiding stage of this lag D [samples] (`None`: free inertial).
+    pub aiding_lag: Option<u64>,
 }
 
 impl Default for AttitudeOptions {
@@ -69,6 +78,7 @@ impl Default for AttitudeOptions {
             feedback_lag: MAX_FEEDBACK_LAG,
             buffer_capacity: 16384,
             running_capacity: 1024,
+            aiding_lag: None,
         }
     }
 }
@@ -84,6 +94,11 @@ pub enum Progress {
         imu_seq: u64,
         /// The solution it needs.
         needs: u64,
+    },
+    /// Sample `imu_seq` waits until the aiding stage's corrections are known up to it.
+    NeedCorrection {
+        /// The held sample.
+        imu_seq: u64,
     },
     /// The first sample is later than the commanded start: the samples from the start are no
     /// longer available (a restarted stage without a checkpoint). The process gives up after
@@ -130,6 +145,10 @@ pub struct AttitudeCheckpoint {
     logged_bad_sample: bool,
     /// A bad feedback solution was logged.
     logged_bad_feedback: bool,
+    /// Aided: the corrections not yet applied.
+    aiding: Option<CorrectionQueue>,
+    /// Aided: the sensor compensation in force.
+    compensation: ImuCompensation,
 }
 
 /// The attitude stage: a plain struct fed with the inputs' samples.
@@ -150,6 +169,8 @@ pub struct AttitudeStage {
     excluded: u64,
     logged_bad_sample: bool,
     logged_bad_feedback: bool,
+    aiding: Option<CorrectionQueue>,
+    compensation: ImuCompensation,
 }
 
 fn seconds(ns: i64) -> f64 {
@@ -185,6 +206,15 @@ impl AttitudeStage {
             excluded: 0,
             logged_bad_sample: false,
             logged_bad_feedback: false,
+            aiding: opts.aiding_lag.map(CorrectionQueue::new),
+            compensation: ImuCompensation::default(),
+        }
+    }
+
+    /// Takes an item of the aiding stage's corrections (ignored when not aided).
+    pub fn on_correction(&mut self, c: &ins_messages::AidingCorrection) {
+        if let Some(q) = self.aiding.as_mut() {
+            q.push(c);
         }
     }
 
@@ -227,6 +257,15 @@ impl AttitudeStage {
         st.no_navigation = cp.no_navigation;
         st.logged_bad_sample = cp.logged_bad_sample;
         st.logged_bad_feedback = cp.logged_bad_feedback;
+        if st.aiding.is_some() != cp.aiding.is_some() {
+            return Err(StageError::CheckpointMismatch {
+                option: "--aiding-lag",
+                found: format!("{:?}", cp.aiding.is_some()),
+                expected: format!("{:?}", st.aiding.is_some()),
+            });
+        }
+        st.aiding = cp.aiding.clone();
+        st.compensation = cp.compensation;
         Ok(st)
     }
 
@@ -258,6 +297,8 @@ impl AttitudeStage {
             no_navigation: self.no_navigation,
             logged_bad_sample: self.logged_bad_sample,
             logged_bad_feedback: self.logged_bad_feedback,
+            aiding: self.aiding.clone(),
+            compensation: self.compensation,
         }
     }
 
@@ -375,6 +416,14 @@ impl AttitudeStage {
         let q = NavigationUpdate::initial_attitude(&self.opts.config, &init);
         self.att = Some(AttitudeUpdate::new(self.opts.config.coning, t0, &q));
         self.initial_nav = Some(nav);
+        if self.aiding.is_some() {
+            let b = start.sensor_bias;
+            self.compensation = ImuCompensation {
+                gyro_bias: Vector3::new(b[0], b[1], b[2]),
+                accel_bias: Vector3::new(b[3], b[4], b[5]),
+                ..ImuCompensation::default()
+            };
+        }
         Ok(())
     }
 
@@ -415,6 +464,13 @@ impl AttitudeStage {
                     return Ok(Progress::NeedStart { imu_seq: k });
                 }
                 self.begin(&s, start)?;
+            }
+            if self
+                .aiding
+                .as_ref()
+                .is_some_and(|q| !q.ready_for(k, start.imu_seq))
+            {
+                return Ok(Progress::NeedCorrection { imu_seq: k });
             }
             let gap = self.gap_before(&s);
             let omega = match self.frame_rate(&s, start, gap) {
@@ -504,10 +560,13 @@ impl AttitudeStage {
         let att = self.att.as_mut().expect("started");
         let scale = 1.0 + gap.unwrap_or(0.0) / s.dt;
         let dt = s.dt + gap.unwrap_or(0.0);
-        let (dtheta, dv) = match gap {
+        let (mut dtheta, mut dv) = match gap {
             None => (Vector3::from(s.dtheta), Vector3::from(s.dv)),
             Some(_) => (Vector3::from(s.dtheta) * scale, Vector3::from(s.dv) * scale),
         };
+        if self.aiding.is_some() {
+            (dtheta, dv) = self.compensation.compensate(&dtheta, &dv, dt);
+        }
         let result = if s.status & IMU_INVALID != 0 {
             Err("the IMU flagged the sample invalid".to_string())
         } else {
@@ -527,6 +586,16 @@ impl AttitudeStage {
         };
         self.predictor.push(dv_sf_n);
         self.last_published = Some(k);
+        if let Some(queue) = self.aiding.as_mut() {
+            for c in queue.take_due(k) {
+                let c = ins_aiding::Correction::from_arrays(&c.values);
+                let mut state = *att.state();
+                // Local-level: no wander angle before or after.
+                ins_aiding::apply_to_attitude_state(&mut state, &c, 0.0, 0.0);
+                *att = AttitudeUpdate::from_state(self.opts.config.coning, state);
+                self.compensation.accumulate(&c);
+            }
+        }
         let q = att.q_bn();
         Some(AttitudeSample {
             header: Header {

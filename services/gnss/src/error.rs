@@ -2,17 +2,17 @@
 //!
 //! Every [`GnssError`] names the input, the line, the field and the problem, e.g.
 //! `gnss.pos:57: latitude: not a number ("4O.09")`, and maps to a distinct process exit
-//! status through [`GnssError::exit_code`] (20–26, clear of the IMU readers' 10–17):
+//! status through [`GnssError::exit_code`] (21–27, clear of the IMU readers' 10–17 and the simulator's 20):
 //!
 //! | kind | exit status | meaning |
 //! |---|---|---|
-//! | [`GnssErrorKind::Io`] | 20 | cannot open or read the input |
-//! | [`GnssErrorKind::Header`] | 21 | the layout is unknown or unsupported (no `.pos` column header, an unsupported column form such as `latitude(d'")`, an undetectable format), or the context a record needs is missing (an NMEA GGA with no date) |
-//! | [`GnssErrorKind::Malformed`] | 22 | wrong field count, a field that is not a number, a bad NMEA sentence, a line over the length limit |
-//! | [`GnssErrorKind::NonFinite`] | 23 | NaN or infinity in a field |
-//! | [`GnssErrorKind::TimeNotIncreasing`] | 24 | an epoch not strictly after the previous one |
-//! | [`GnssErrorKind::OutOfRange`] | 25 | a value outside its domain (latitude beyond ±90°, negative σ, minutes ≥ 60, …) |
-//! | [`GnssErrorKind::Checksum`] | 26 | an NMEA checksum mismatch (the NMEA readers count and skip these; the kind exists for a tool that treats them as fatal) |
+//! | [`GnssErrorKind::Io`] | 21 | cannot open or read the input |
+//! | [`GnssErrorKind::Header`] | 22 | the layout is unknown or unsupported (no `.pos` column header, an unsupported column form such as `latitude(d'")`, an undetectable format), or the context a record needs is missing (an NMEA GGA with no date) |
+//! | [`GnssErrorKind::Malformed`] | 23 | wrong field count, a field that is not a number, a bad NMEA sentence, a line over the length limit |
+//! | [`GnssErrorKind::NonFinite`] | 24 | NaN or infinity in a field |
+//! | [`GnssErrorKind::TimeNotIncreasing`] | 25 | an epoch not strictly after the previous one |
+//! | [`GnssErrorKind::OutOfRange`] | 26 | a value outside its domain (latitude beyond ±90°, negative σ, minutes ≥ 60, …) |
+//! | [`GnssErrorKind::Checksum`] | 27 | an NMEA checksum mismatch (the NMEA readers count and skip these; the kind exists for a tool that treats them as fatal) |
 //!
 //! After an [`GnssErrorKind::Io`] error, or a header error of a `.pos` file, a reader ends;
 //! after any other error it goes on with the next line, so the caller chooses between
@@ -49,9 +49,9 @@ impl GnssErrorKind {
         GnssErrorKind::Checksum,
     ];
 
-    /// Process exit status for this kind (20–26, see the module docs).
+    /// Process exit status for this kind (21–27, see the module docs).
     pub fn exit_code(self) -> i32 {
-        20 + self as i32
+        21 + self as i32
     }
 
     /// Short human name, for reports.
@@ -179,6 +179,19 @@ impl GnssError {
     /// Process exit status for this error (see the module docs).
     pub fn exit_code(&self) -> i32 {
         self.kind().exit_code()
+    }
+
+    /// The input the error refers to, as given.
+    pub fn file(&self) -> &str {
+        match self {
+            GnssError::Io { file, .. }
+            | GnssError::Header { file, .. }
+            | GnssError::Malformed { file, .. }
+            | GnssError::NonFinite { file, .. }
+            | GnssError::TimeNotIncreasing { file, .. }
+            | GnssError::OutOfRange { file, .. }
+            | GnssError::Checksum { file, .. } => file,
+        }
     }
 
     /// The 1-based line the error refers to, if any.

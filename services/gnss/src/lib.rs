@@ -10,7 +10,7 @@
 //!   reader [`NmeaReader`] (GGA, RMC, VTG, GST, any talker).
 //! - [`GnssFormat`] and [`GnssReader`]: format detection (content, then extension) and one
 //!   iterator over either format.
-//! - [`error`]: [`GnssError`], `file:line: field: problem`, exit statuses 20–26.
+//! - [`error`]: [`GnssError`], `file:line: field: problem`, exit statuses 21–27.
 //!
 //! No IPC and no process: an aiding stage reads fixes with these and matches
 //! [`GnssFix::t_gps_ns`] against IMU samples timed in GPS nanoseconds.

@@ -282,7 +282,7 @@ fn bad_lines_name_line_and_field() {
             e.to_string().starts_with(message),
             "{e}\nexpected: {message}"
         );
-        assert_eq!(e.exit_code(), 20 + kind as i32);
+        assert_eq!(e.exit_code(), 21 + kind as i32);
     }
 }
 

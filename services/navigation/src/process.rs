@@ -5,7 +5,9 @@ use std::time::{Duration, Instant};
 
 use clap::Parser;
 use ins_messages::StageId;
-use ins_messages::topics::{AttitudeTopic, HeightAidingTopic, ModeCommandTopic, NavigationTopic};
+use ins_messages::topics::{
+    AidingCorrectionTopic, AttitudeTopic, HeightAidingTopic, ModeCommandTopic, NavigationTopic,
+};
 use ins_navmath::StrapdownConfig;
 use ins_runtime::{
     Flow, Input, InputPosition, Output, Restored, RunEnd, Stage, StageArgs, Wake, Wakeable,
@@ -45,6 +47,11 @@ pub struct Cli {
     /// the same samples at any replay speed).
     #[arg(long)]
     pub baro: bool,
+    /// Aided run: take the corrections of ins-aiding (ins/v1/aiding/correction), whose lag D
+    /// [samples] this is (must match its --lag); sample k waits until they are known up to k.
+    /// Needs the local-level mechanization.
+    #[arg(long, value_name = "D")]
+    pub aiding_lag: Option<u64>,
     /// Time constant of the third-order baro loop [s].
     #[arg(long, default_value_t = 20.0)]
     pub baro_time_constant_s: f64,
@@ -91,6 +98,7 @@ pub fn options(cli: &Cli) -> Result<NavigationOptions, ProcessError> {
         },
         baro: cli.baro,
         republish: cli.republish as usize,
+        aiding_lag: cli.aiding_lag,
         ..NavigationOptions::default()
     })
 }
@@ -107,9 +115,16 @@ pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
     } else {
         None
     };
+    let corrections = match cli.aiding_lag {
+        Some(_) => Some(stage.subscriber::<AidingCorrectionTopic>()?),
+        None => None,
+    };
     let mut inputs: Vec<&dyn Connect> = vec![&attitude, &commands];
     if let Some(a) = &aiding {
         inputs.push(a);
+    }
+    if let Some(c) = &corrections {
+        inputs.push(c);
     }
     let logic = start_up(
         &stage,
@@ -140,6 +155,7 @@ pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
         attitude: &attitude,
         commands: &commands,
         aiding: aiding.as_ref(),
+        corrections: corrections.as_ref(),
         logic,
         start_wait: None,
         logged_too_large: false,
@@ -147,6 +163,9 @@ pub fn run(cli: &Cli) -> Result<RunEnd, ProcessError> {
     let mut wakeables: Vec<&dyn Wakeable> = vec![&attitude, &commands];
     if let Some(a) = &aiding {
         wakeables.push(a);
+    }
+    if let Some(c) = &corrections {
+        wakeables.push(c);
     }
     let end = stage.run(&wakeables, |wake| runner.on_wake(wake))?;
     Ok(end)
@@ -207,6 +226,7 @@ struct Runner<'a> {
     attitude: &'a Input<AttitudeTopic>,
     commands: &'a Input<ModeCommandTopic>,
     aiding: Option<&'a Input<HeightAidingTopic>>,
+    corrections: Option<&'a Input<AidingCorrectionTopic>>,
     logic: NavigationStage,
     start_wait: Option<Instant>,
     logged_too_large: bool,
@@ -220,6 +240,10 @@ impl Runner<'_> {
         if let Some(a) = self.aiding {
             let logic = &mut self.logic;
             receive_into(a, || true, |s| logic.push_aiding(s))?;
+        }
+        if let Some(c) = self.corrections {
+            let logic = &mut self.logic;
+            receive_into(c, || true, |s| logic.on_correction(&s))?;
         }
         let (progress, published) = self.process_available()?;
         if published > 0 {
@@ -245,7 +269,10 @@ impl Runner<'_> {
                     self.start_wait = None;
                 }
             }
-            Progress::Waiting | Progress::NeedAiding { .. } | Progress::Cut { .. } => {}
+            Progress::Waiting
+            | Progress::NeedAiding { .. }
+            | Progress::NeedCorrection { .. }
+            | Progress::Cut { .. } => {}
         }
         Ok(Flow::Continue)
     }

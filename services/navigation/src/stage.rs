@@ -36,6 +36,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 pub use ins_stagekit::StageError;
+use ins_stagekit::aiding::{AidingStatus, CorrectionQueue};
 use ins_stagekit::{NavigateStart as Start, is_cut, quat, state};
 
 /// Version of the state format of [`NavigationCheckpoint`].
@@ -60,6 +61,10 @@ pub struct NavigationOptions {
     /// [`MAX_REPUBLISH`]; at least the attitude stage's feedback lag for a global restart to
     /// resume exactly.
     pub republish: usize,
+    /// Aided by the aiding stage of this lag D [samples] (`None`: free inertial): sample k
+    /// waits until the corrections are known up to k; a correction due at k is removed from
+    /// the state after the step of k, before its solution is published.
+    pub aiding_lag: Option<u64>,
 }
 
 impl Default for NavigationOptions {
@@ -70,6 +75,7 @@ impl Default for NavigationOptions {
             buffer_capacity: 16384,
             aiding_capacity: 4096,
             republish: MAX_REPUBLISH,
+            aiding_lag: None,
         }
     }
 }
@@ -79,6 +85,11 @@ impl Default for NavigationOptions {
 pub enum Progress {
     /// Nothing to do until more input (or the Navigate command) arrives.
     Waiting,
+    /// Attitude sample `imu_seq` waits until the aiding stage's corrections are known up to it.
+    NeedCorrection {
+        /// The held sample.
+        imu_seq: u64,
+    },
     /// Attitude sample `imu_seq` waits for an aiding sample later than it (or the aiding end).
     NeedAiding {
         /// The held sample.
@@ -117,6 +128,8 @@ struct Published {
     q_bn: [f64; 4],
     /// The navigation state after the sample.
     state: NavigationState,
+    /// The aiding filter's status for the sample.
+    aiding: AidingStatus,
 }
 
 /// The whole state of a [`NavigationStage`] after a sample, for its checkpoint (bincode, f64
@@ -146,6 +159,8 @@ pub struct NavigationCheckpoint {
     logged_bad_aiding: bool,
     /// The last solutions published, oldest first.
     published: Vec<Published>,
+    /// Aided: the corrections not yet applied.
+    corrections: Option<CorrectionQueue>,
 }
 
 /// The navigation stage: a plain struct fed with the inputs' samples.
@@ -166,6 +181,7 @@ pub struct NavigationStage {
     logged_bad_sample: bool,
     logged_bad_aiding: bool,
     dropped_aiding: u64,
+    corrections: Option<CorrectionQueue>,
 }
 
 fn config_tag(opts: &NavigationOptions) -> String {
@@ -204,6 +220,10 @@ fn solution(nav: &NavigationUpdate, p: &Published) -> NavSolution {
         frame_rate: nav.frame_rate().into(),
         mode: Mode::Navigate as u32,
         flags: p.flags,
+        sigma_enu: p.aiding.sigma_enu,
+        sigma_heading: p.aiding.sigma_heading,
+        aiding: p.aiding.flags,
+        coasting_s: p.aiding.coasting_s,
         ..NavSolution::default()
     };
     state::encode(nav.state(), &mut sol);
@@ -233,6 +253,14 @@ impl NavigationStage {
             logged_bad_sample: false,
             logged_bad_aiding: false,
             dropped_aiding: 0,
+            corrections: opts.aiding_lag.map(CorrectionQueue::new),
+        }
+    }
+
+    /// Takes an item of the aiding stage's corrections (ignored when not aided).
+    pub fn on_correction(&mut self, c: &ins_messages::AidingCorrection) {
+        if let Some(q) = self.corrections.as_mut() {
+            q.push(c);
         }
     }
 
@@ -263,6 +291,14 @@ impl NavigationStage {
         st.logged_bad_aiding = cp.logged_bad_aiding;
         let keep = cp.published.len().saturating_sub(st.opts.republish);
         st.published = cp.published[keep..].iter().copied().collect();
+        if st.corrections.is_some() != cp.corrections.is_some() {
+            return Err(StageError::CheckpointMismatch {
+                option: "--aiding-lag",
+                found: format!("{:?}", cp.corrections.is_some()),
+                expected: format!("{:?}", st.corrections.is_some()),
+            });
+        }
+        st.corrections = cp.corrections.clone();
         Ok(st)
     }
 
@@ -280,6 +316,7 @@ impl NavigationStage {
             logged_bad_sample: self.logged_bad_sample,
             logged_bad_aiding: self.logged_bad_aiding,
             published: self.published.iter().copied().collect(),
+            corrections: self.corrections.clone(),
         }
     }
 
@@ -396,6 +433,13 @@ impl NavigationStage {
                 }
                 self.begin(&s, start)?;
             }
+            if self
+                .corrections
+                .as_ref()
+                .is_some_and(|q| !q.ready_for(seq, start.imu_seq))
+            {
+                return Ok(Progress::NeedCorrection { imu_seq: seq });
+            }
             let t_k = s.header.sensor_time_ns;
             if self.opts.baro {
                 let released = self.aiding_ended
@@ -462,6 +506,13 @@ impl NavigationStage {
             self.flag_degraded = true;
         }
         let nav = self.nav.as_mut().expect("started");
+        if self.corrections.is_some() && !self.opts.baro {
+            // Aided: a free vertical channel (pure inertial height, damped by the filter
+            // through the GNSS height): the loop is given its own height, so it sees no
+            // difference.
+            let h = nav.h();
+            let _ = nav.aid_height(h);
+        }
         if let Err(e) = nav.step(Vector3::from(s.dv_n), s.dt) {
             self.errors += 1;
             self.excluded += 1;
@@ -473,6 +524,17 @@ impl NavigationStage {
             return None;
         }
         self.last_seq = Some(seq);
+        let mut aiding = AidingStatus::default();
+        if let Some(queue) = self.corrections.as_mut() {
+            let config = self.opts.config;
+            for c in queue.take_due(seq) {
+                let mut state = *nav.state();
+                let c = ins_aiding::Correction::from_arrays(&c.values);
+                ins_aiding::apply_to_navigation_state(&config, &mut state, &c);
+                *nav = NavigationUpdate::from_state(config, state);
+            }
+            aiding = queue.status();
+        }
         let mut flags = match nav.height_mode() {
             HeightMode::Held => NAV_HEIGHT_HELD,
             HeightMode::Aided => NAV_HEIGHT_AIDED,
@@ -492,6 +554,7 @@ impl NavigationStage {
             flags,
             q_bn: s.q_bn,
             state: *nav.state(),
+            aiding,
         };
         let sol = solution(nav, &p);
         if self.opts.republish > 0 {

@@ -13,6 +13,7 @@
 //! - [`exit_code`]: the exit status of `main`;
 //! - [`MechanizationArg`]: the `--mechanization` option, which both must agree on.
 
+pub mod aiding;
 pub mod state;
 
 use std::process::ExitCode;
@@ -35,6 +36,9 @@ pub struct NavigateStart {
     pub command_id: u64,
     /// The command's position, velocity and attitude at time 0 (initial wander angle 0).
     pub init: InitialState,
+    /// The command's sensor bias estimates (gyro [rad/s], accelerometer [m/s²]), compensated
+    /// from the first sample (an aided run; zero otherwise).
+    pub sensor_bias: [f64; 6],
 }
 
 impl NavigateStart {
@@ -58,6 +62,7 @@ impl NavigateStart {
                 q_bn: quat(&cmd.q_bn),
                 wander_angle: 0.0,
             },
+            sensor_bias: cmd.sensor_bias,
         })
     }
 }

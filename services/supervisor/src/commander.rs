@@ -39,6 +39,40 @@ pub fn mode_command(
     cmd
 }
 
+/// The Navigate command after the alignment report `r`: its attitude (with the given heading
+/// of `heading`), its navigation state when it has one (the heading from GNSS motion), else
+/// the site at rest; its sensor bias estimates and 1σ.
+pub fn navigate_command(
+    command_id: u64,
+    from_seq: u64,
+    site_deg: (f64, f64, f64),
+    r: &ins_messages::AlignmentState,
+    heading: crate::launch::HeadingPlan,
+) -> ModeCommand {
+    let mut q = r.q_bn;
+    let mut sigma = r.sigma;
+    if let crate::launch::HeadingPlan::Given { heading_deg } = heading {
+        let e = ins_navmath::rotation::Euler::new(r.euler[0], r.euler[1], heading_deg.to_radians());
+        let g = e.to_quat();
+        q = [g.w, g.i, g.j, g.k];
+        // The user's heading: taken as exact here, the filter's P0 decides.
+        sigma[2] = 0.0;
+    }
+    let mut cmd = mode_command(command_id, Mode::Navigate, from_seq, site_deg, Some((q, [0.0; 3])));
+    if r.flags & ins_messages::ALIGN_HAS_STATE != 0 {
+        cmd.position = r.position;
+        cmd.vel_enu = r.vel_enu;
+        cmd.sigma_position = r.sigma_position;
+        cmd.sigma_velocity = r.sigma_velocity;
+        cmd.sigma_sensor = r.sigma_sensor;
+        cmd.rest = r.rest;
+    }
+    cmd.sensor_bias = r.sensor_bias;
+    cmd.sigma_attitude = sigma;
+    cmd.header.sensor_time_ns = r.header.sensor_time_ns;
+    cmd
+}
+
 /// Publishes numbered mode commands for one site.
 pub struct Commander<'a> {
     out: &'a Output<ModeCommandTopic>,
@@ -66,6 +100,20 @@ impl<'a> Commander<'a> {
     ) -> ModeCommand {
         self.last_id += 1;
         let cmd = mode_command(self.last_id, mode, from_seq, self.site_deg, initial);
+        self.republish(&cmd);
+        cmd
+    }
+
+    /// Publishes the Navigate command after the alignment report `r` (see
+    /// [`navigate_command`]).
+    pub fn navigate(
+        &mut self,
+        from_seq: u64,
+        r: &ins_messages::AlignmentState,
+        heading: crate::launch::HeadingPlan,
+    ) -> ModeCommand {
+        self.last_id += 1;
+        let cmd = navigate_command(self.last_id, from_seq, self.site_deg, r, heading);
         self.republish(&cmd);
         cmd
     }

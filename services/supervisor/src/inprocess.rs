@@ -21,7 +21,7 @@ use serde_json::Value;
 
 use crate::accounting::Accounting;
 use crate::commander::mode_command;
-use crate::launch::{LaunchPlan, STAGES};
+use crate::launch::LaunchPlan;
 use crate::output::{SolutionWriter, alignment_row, nav_row};
 use crate::run::{RunFailure, RunOptions, stage_args};
 use crate::sequencer::Sequencer;
@@ -100,7 +100,14 @@ impl Keeper<'_> {
             Mode::Navigate => {
                 self.navigate_report = Some(*r);
                 self.nav_start = Some(next);
-                let c = self.command(Mode::Navigate, next, Some((r.q_bn, [0.0; 3])));
+                self.commands += 1;
+                let c = crate::commander::navigate_command(
+                    self.commands,
+                    next,
+                    self.plan.site,
+                    r,
+                    self.plan.mode_plan.heading,
+                );
                 self.navigate = Some(c);
                 c
             }
@@ -137,6 +144,7 @@ struct Stages {
     alignment: Option<ins_alignment::logic::AlignmentLogic>,
     attitude: ins_attitude::AttitudeStage,
     navigation: ins_navigation::NavigationStage,
+    aiding: Option<ins_aiding::stage::AidingLogic>,
 }
 
 impl Stages {
@@ -147,6 +155,43 @@ impl Stages {
         }
         self.attitude.on_command(c);
         self.navigation.on_command(c);
+        if let Some(a) = self.aiding.as_mut() {
+            // Checked when the plan was: a refused start is a fault of the run.
+            if let Err(e) = a.on_command(c) {
+                tracing::error!("aiding: {e}");
+            }
+        }
+    }
+
+    /// A GNSS fix (or their end), published before the IMU sample `header.imu_seq`.
+    fn fix(&mut self, f: &ins_messages::GnssFix) {
+        if let Some(a) = self.alignment.as_mut() {
+            a.on_fix(f);
+        }
+        if let Some(a) = self.aiding.as_mut() {
+            a.push_fix(*f);
+        }
+    }
+
+    /// Runs the aiding stage on what it has; its corrections go to attitude and navigation.
+    fn aid(&mut self) -> Fallible<bool> {
+        let Some(a) = self.aiding.as_mut() else {
+            return Ok(false);
+        };
+        let mut items = Vec::new();
+        loop {
+            let p = a
+                .process(&mut |c| items.push(*c))
+                .map_err(|e| RunFailure::Fault(e.to_string()))?;
+            if !matches!(p, ins_aiding::stage::Progress::Cut { .. }) {
+                break;
+            }
+        }
+        for c in &items {
+            self.attitude.on_correction(c);
+            self.navigation.on_correction(c);
+        }
+        Ok(!items.is_empty())
     }
 
     /// Runs attitude and navigation until neither can go on with what they have.
@@ -179,8 +224,12 @@ impl Stages {
             for s in sols.iter() {
                 self.attitude.on_navigation(s);
                 keeper.on_navigation(s);
+                if let Some(a) = self.aiding.as_mut() {
+                    a.push_navigation(*s);
+                }
             }
-            if att_out.is_empty() && sols.is_empty() {
+            let aided = self.aid()?;
+            if att_out.is_empty() && sols.is_empty() && !aided {
                 return Ok(());
             }
         }
@@ -221,6 +270,9 @@ impl Stages {
             self.pump(keeper)?;
         }
         self.attitude.push_imu(*s);
+        if let Some(a) = self.aiding.as_mut() {
+            a.push_imu(*s);
+        }
         self.pump(keeper)
     }
 }
@@ -229,11 +281,7 @@ impl Stages {
 pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<Value, RunFailure> {
     let started = Instant::now();
     let aligning = opts.initial_attitude.is_none();
-    let active: Vec<&str> = STAGES
-        .iter()
-        .copied()
-        .filter(|s| aligning || *s != "alignment")
-        .collect();
+    let active: Vec<&str> = plan.active_stages(aligning);
     let driver: ins_driver::process::DriverCli = cli(plan, "driver", &active)?;
     let calibration: ins_calibration::process::CalibrationCli = cli(plan, "calibration", &active)?;
     let attitude: ins_attitude::process::Cli = cli(plan, "attitude", &active)?;
@@ -251,11 +299,20 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<Value, RunFailure> {
         navigation: ins_navigation::NavigationStage::new(
             ins_navigation::process::options(&navigation).map_err(|e| fail("navigation")(&e))?,
         ),
+        aiding: match plan.aiding.is_some() {
+            true => {
+                let a: ins_aiding::process::Cli = cli(plan, "aiding", &active)?;
+                let config = ins_aiding::process::config(&a).map_err(|e| fail("aiding")(&e))?;
+                Some(ins_aiding::stage::AidingLogic::new(config).map_err(|e| fail("aiding")(&e))?)
+            }
+            false => None,
+        },
     };
     let path = plan.output_dir.as_ref().map(|d| d.join("solution.csv"));
     let mut keeper = Keeper {
         plan,
-        writer: SolutionWriter::create(path.as_deref()).map_err(|e| fail("solution.csv")(&e))?,
+        writer: SolutionWriter::create_columns(path.as_deref(), false, plan.aiding.is_some())
+            .map_err(|e| fail("solution.csv")(&e))?,
         sequencer: Sequencer::new(plan.mode_plan.clone()),
         accounting: Accounting::default(),
         truth: TruthKeeper::default(),
@@ -316,6 +373,7 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<Value, RunFailure> {
         holes: keeper.accounting.holes(),
         checkpoints: 0,
         input: None,
+        aiding: stages.aiding.as_ref().map(ins_aiding::process::report_json),
         bridged: keeper.bridged,
     };
     let summary = summary_json(&record);
@@ -383,6 +441,22 @@ fn stream(
     if pending.is_none() {
         stages.navigation.push_aiding(aiding(0, 0.0, 0, true));
     }
+    let mut gnss = ins_driver::process::open_gnss(cli).map_err(|e| {
+        let e = ins_driver::process::DriverError::Gnss(e);
+        RunFailure::Input(e.to_string())
+    })?;
+    let gnss_end = |seq: u64, t: i64| ins_messages::GnssFix {
+        header: Header {
+            imu_seq: seq,
+            sensor_time_ns: t,
+            flags: ins_messages::HEADER_END_OF_STREAM,
+            ..Header::default()
+        },
+        ..ins_messages::GnssFix::default()
+    };
+    if gnss.is_none() {
+        stages.fix(&gnss_end(0, 0));
+    }
     let mut cutter = ins_driver::process::Cutter::new(cli.checkpoint_s);
     let (mut next_seq, mut last_t) = (0u64, 0i64);
     let mut error = None;
@@ -407,6 +481,25 @@ fn stream(
                 stages
                     .navigation
                     .push_aiding(aiding(b.t_ns, 0.0, next_seq, true));
+            }
+        }
+        if let Some(feed) = gnss.as_mut() {
+            loop {
+                match feed.take_before(Some(record.t_ns), next_seq) {
+                    Ok(Some(f)) => stages.fix(&f),
+                    Ok(None) => break,
+                    Err(e) => {
+                        let e = ins_driver::process::DriverError::Gnss(e);
+                        error = Some(
+                            ins_driver::process::error_report_json(&e, next_seq)
+                                .unwrap_or_else(|| serde_json::json!({ "message": e.to_string() })),
+                        );
+                        break;
+                    }
+                }
+            }
+            if error.is_some() {
+                break;
             }
         }
         let mut raw: RawImu = ins_driver::process::raw_imu(&record, 0);
@@ -438,6 +531,12 @@ fn stream(
                 .navigation
                 .push_aiding(aiding(b.t_ns, 0.0, next_seq, true));
         }
+    }
+    if let Some(feed) = gnss.as_mut() {
+        while let Ok(Some(f)) = feed.take_before(None, next_seq) {
+            stages.fix(&f);
+        }
+        stages.fix(&gnss_end(next_seq, last_t));
     }
     let eos = RawImu {
         header: Header {

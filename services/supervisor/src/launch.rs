@@ -27,6 +27,10 @@ pub const STAGES: [&str; 6] = [
     "driver",
 ];
 
+/// Stages that run only when the launch file asks for them: `aiding` with an `[aiding]`
+/// table (a GNSS source). Their `[stages.NAME]` table is optional (default `exe` `ins-NAME`).
+pub const OPTIONAL_STAGES: [&str; 1] = ["aiding"];
+
 /// A launch file as written.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -46,6 +50,46 @@ pub struct RawLaunch {
     /// Outputs.
     #[serde(default)]
     pub output: RawOutput,
+    /// GNSS/INS aiding (the `ins-aiding` stage): present to run it.
+    pub aiding: Option<RawAiding>,
+}
+
+/// `[aiding]`: the GNSS source and the filter of the `ins-aiding` stage (README "Aided
+/// navigation").
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawAiding {
+    /// GNSS fixes: an RTKLIB `.pos` file or NMEA 0183 sentences. Example: `gnss = "gnss.pos"`.
+    pub gnss: PathBuf,
+    /// `"rtklib-pos"` or `"nmea"` (default: from the content, then the extension).
+    pub gnss_format: Option<String>,
+    /// Outages withheld from the filter: `[[start_s, len_s], …]`, seconds from the first fix.
+    /// Example: `gnss_outages = [[40, 15], [85, 15]]`.
+    #[serde(default)]
+    pub gnss_outages: Vec<[f64; 2]>,
+    /// Added to the fixes' times to put them on the IMU's time scale [s] (0 when both are GPS
+    /// time).
+    #[serde(default)]
+    pub gnss_time_offset_s: f64,
+    /// The GNSS antenna from the IMU, vehicle (body) frame right, forward, up [m].
+    #[serde(default)]
+    pub lever_arm_m: [f64; 3],
+    /// The filter's noise preset: `"navigation"`, `"tactical"` or `"consumer"` (the
+    /// simulator's grades; default: the simulator's grade, else `"tactical"`).
+    pub grade: Option<String>,
+    /// Feedback lag D [samples]: a correction computed at sample k applies at k + D.
+    #[serde(default = "default_aiding_lag")]
+    pub lag: u64,
+    /// Any field of the filter's configuration (`ins_aiding::FilterConfig`, README), over the
+    /// preset. Example: `filter = { zupt_sigma = 0.02 }`.
+    pub filter: Option<toml::Table>,
+    /// The stage's measurement schedule (`ins_aiding::stage::StageConfig`: ZUPT, NHC, GNSS
+    /// velocity). Example: `stage = { nhc_min_speed_mps = 3.0 }`.
+    pub stage: Option<toml::Table>,
+}
+
+fn default_aiding_lag() -> u64 {
+    64
 }
 
 /// `[site]`.
@@ -109,6 +153,11 @@ pub struct RawSource {
     pub mount: Option<toml::Value>,
     /// Live: end the run after this much sensor time [s].
     pub stop_after_s: Option<f64>,
+    /// Replay of another logger's CSV (`format = "described"`): its columns, units, time base
+    /// and mounting (`ins_imu::CsvDescription`, README "Replaying your own data"). Example:
+    /// `columns = { gps_week = "gps_week", gps_tow = "gps_tow_s", gyro = ["gx", "gy", "gz"],
+    /// accel = ["ax", "ay", "az"], kind = "rates", units = { gyro = "deg/s", accel = "g" } }`.
+    pub columns: Option<toml::Table>,
 }
 
 fn default_scenario() -> String {
@@ -148,6 +197,17 @@ pub struct RawModePlan {
     /// A solution is a fault when the health stage reports the IMU stream stopped for this
     /// long [ms].
     pub imu_stopped_ms: u64,
+    /// Where the heading comes from: `"gyrocompass"` (coarse → fine leveling →
+    /// gyrocompassing), `"gnss"` (coarse leveling → heading from GNSS motion: a unit that
+    /// cannot gyrocompass, with `[aiding]`) or `"given"` (coarse leveling, then `heading_deg`).
+    pub heading: String,
+    /// With `heading = "given"`: the true heading [deg].
+    pub heading_deg: Option<f64>,
+    /// With `heading = "gnss"`: the phase's limits (`max_s`: no motion by then is a fault).
+    pub gnss_heading: RawPhase,
+    /// With `heading = "gnss"`: the horizontal GNSS speed from which the course over ground
+    /// gives the heading [m/s].
+    pub min_speed_mps: f64,
 }
 
 impl Default for RawModePlan {
@@ -169,6 +229,13 @@ impl Default for RawModePlan {
             on_motion: "restart".into(),
             on_timeout: "continue".into(),
             imu_stopped_ms: 2000,
+            heading: "gyrocompass".into(),
+            heading_deg: None,
+            gnss_heading: RawPhase {
+                min_s: 0.0,
+                max_s: 600.0,
+            },
+            min_speed_mps: 0.5,
         }
     }
 }
@@ -295,6 +362,8 @@ pub enum SourcePlan {
         path: PathBuf,
         /// Its format, if given.
         format: Option<String>,
+        /// A described CSV's columns (`format = "described"`), as JSON for the driver.
+        columns: Option<String>,
     },
     /// The raw inputs of an MCAP recording of a run (`ins replay`).
     Recording {
@@ -338,6 +407,49 @@ pub struct ModePlan {
     pub fault_on_timeout: bool,
     /// IMU stopped limit [ms].
     pub imu_stopped_ms: u64,
+    /// Where the heading comes from.
+    pub heading: HeadingPlan,
+    /// The heading from GNSS motion.
+    pub gnss_heading: PhaseLimits,
+}
+
+/// Where the alignment's heading comes from (`mode_plan.heading`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum HeadingPlan {
+    /// Gyrocompassing (a unit whose gyros sense the Earth rate).
+    Gyrocompass,
+    /// The course over ground of the moving vehicle, from this GNSS speed on [m/s].
+    Gnss {
+        /// Horizontal speed threshold [m/s].
+        min_speed_mps: f64,
+    },
+    /// A heading given by the user [deg], after coarse leveling.
+    Given {
+        /// True heading [deg].
+        heading_deg: f64,
+    },
+}
+
+/// The aiding stage's plan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AidingPlan {
+    /// The GNSS file.
+    pub gnss: PathBuf,
+    /// Its format, if given (`rtklib-pos`, `nmea`).
+    pub gnss_format: Option<String>,
+    /// Outages (start, length) [s] from the first fix.
+    pub outages: Vec<[f64; 2]>,
+    /// Added to the fixes' times [s].
+    pub time_offset_s: f64,
+    /// Antenna from the IMU, body RFU [m].
+    pub lever_arm_m: [f64; 3],
+    /// The filter's noise preset.
+    pub grade: String,
+    /// Feedback lag D [samples].
+    pub lag: u64,
+    /// The stage's whole configuration (the filter's preset, lever arm and `filter`
+    /// overrides; the stage's schedule), as JSON for `ins-aiding --config`.
+    pub config_json: String,
 }
 
 /// A checked launch file.
@@ -363,6 +475,26 @@ pub struct LaunchPlan {
     pub output_dir: Option<PathBuf>,
     /// MCAP file to record the run to.
     pub record: Option<PathBuf>,
+    /// GNSS/INS aiding (`[aiding]`).
+    pub aiding: Option<AidingPlan>,
+}
+
+impl LaunchPlan {
+    /// The stages of a run, in start order (consumers first): the alignment only when
+    /// `aligning`, the aiding stage only with `[aiding]`.
+    pub fn active_stages(&self, aligning: bool) -> Vec<&'static str> {
+        let mut v = vec!["health"];
+        if self.aiding.is_some() {
+            v.push("aiding");
+        }
+        v.extend(
+            STAGES
+                .iter()
+                .copied()
+                .filter(|s| *s != "health" && (aligning || *s != "alignment")),
+        );
+        v
+    }
 }
 
 /// Reads a launch file (or the built-in default with `path = None`), applies `--set`
@@ -486,7 +618,18 @@ fn validate(raw: RawLaunch, origin: &str, base: &Path) -> Result<LaunchPlan, Con
     let source = validate_source(&raw.source, origin, base)?;
     let (speed, baro) = validate_pace_and_aiding(&raw.source, origin, base)?;
     let mode_plan = validate_mode_plan(&raw.mode_plan, origin)?;
-    let stages = validate_stages(&raw.stages, origin, base)?;
+    let aiding = match &raw.aiding {
+        Some(a) => Some(crate::launch_aiding::validate(
+            a,
+            &raw.source,
+            &raw.mode_plan,
+            origin,
+            base,
+        )?),
+        None => None,
+    };
+    crate::launch_aiding::check_heading(&mode_plan, aiding.as_ref(), &raw, origin)?;
+    let stages = validate_stages(&raw.stages, origin, base, aiding.is_some())?;
     Ok(LaunchPlan {
         origin: origin.to_string(),
         runtime,
@@ -498,6 +641,7 @@ fn validate(raw: RawLaunch, origin: &str, base: &Path) -> Result<LaunchPlan, Con
         stages,
         output_dir: raw.output.dir.map(|d| resolve(&d)),
         record: raw.output.record.map(|d| resolve(&d)),
+        aiding,
     })
 }
 
@@ -575,19 +719,25 @@ fn validate_source(s: &RawSource, origin: &str, base: &Path) -> Result<SourcePla
             let path = s.path.as_ref().ok_or_else(|| {
                 ConfigError::invalid(origin, "source.path", "a replay needs the recording's path")
             })?;
-            if let Some(f) = &s.format
-                && !["csv", "psins", "kfgins"].contains(&f.as_str())
+            let format = match (&s.format, &s.columns) {
+                (None, Some(_)) => Some("described".to_string()),
+                (f, _) => f.clone(),
+            };
+            if let Some(f) = &format
+                && !["csv", "psins", "kfgins", "described"].contains(&f.as_str())
             {
                 return Err(ConfigError::invalid(
                     origin,
                     "source.format",
-                    format!("unknown format {f:?}: use csv, psins or kfgins"),
+                    format!("unknown format {f:?}: use csv, psins, kfgins or described"),
                 ));
             }
+            let columns = crate::launch_aiding::columns_json(s, format.as_deref(), origin)?;
             let path = existing_file(origin, "source.path", &resolve(path))?;
             SourcePlan::Replay {
                 path,
-                format: s.format.clone(),
+                format,
+                columns,
             }
         }
         "recording" => {
@@ -703,6 +853,8 @@ fn validate_mode_plan(mp: &RawModePlan, origin: &str) -> Result<ModePlan, Config
         restart_on_motion,
         fault_on_timeout,
         imu_stopped_ms: mp.imu_stopped_ms,
+        heading: crate::launch_aiding::heading_plan(mp, origin)?,
+        gnss_heading: phase("gnss_heading", mp.gnss_heading)?,
     };
 
     Ok(mode_plan)
@@ -712,25 +864,43 @@ fn validate_stages(
     raw: &BTreeMap<String, RawStage>,
     origin: &str,
     base: &Path,
+    aided: bool,
 ) -> Result<BTreeMap<String, StagePlan>, ConfigError> {
     let mut stages = BTreeMap::new();
     for name in raw.keys() {
-        if !STAGES.contains(&name.as_str()) {
+        if !STAGES.contains(&name.as_str()) && !OPTIONAL_STAGES.contains(&name.as_str()) {
             return Err(ConfigError::invalid(
                 origin,
                 &format!("stages.{name}"),
-                format!("unknown stage; the stages are {}", STAGES.join(", ")),
+                format!(
+                    "unknown stage; the stages are {}, {}",
+                    STAGES.join(", "),
+                    OPTIONAL_STAGES.join(", ")
+                ),
             ));
         }
     }
-    for name in STAGES {
-        let st = raw.get(name).ok_or_else(|| {
-            ConfigError::invalid(
-                origin,
-                &format!("stages.{name}"),
-                "missing: every stage needs its table with `exe`",
-            )
-        })?;
+    let default_aiding = RawStage {
+        exe: "ins-aiding".into(),
+        args: Vec::new(),
+        restart: RawRestart::default(),
+        cpus: None,
+        rt_priority: None,
+    };
+    let optional = OPTIONAL_STAGES.iter().filter(|_| aided);
+    for name in STAGES.iter().chain(optional) {
+        let name = *name;
+        let st = match raw.get(name) {
+            Some(st) => st,
+            None if name == "aiding" => &default_aiding,
+            None => {
+                return Err(ConfigError::invalid(
+                    origin,
+                    &format!("stages.{name}"),
+                    "missing: every stage needs its table with `exe`",
+                ));
+            }
+        };
         let key = |k: &str| format!("stages.{name}.{k}");
         let exe = resolve_exe(&st.exe, base).ok_or_else(|| {
             ConfigError::invalid(

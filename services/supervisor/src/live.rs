@@ -208,6 +208,11 @@ pub fn error_report_path(domain: &str) -> PathBuf {
     std::env::temp_dir().join(format!("ins-{domain}-driver-error.json"))
 }
 
+/// Where the aiding stage writes its report (`ins-aiding --report`) in a run of `domain`.
+pub fn aiding_report_path(domain: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("ins-{domain}-aiding.json"))
+}
+
 /// The driver's last input report, removed once read (`None`: it wrote none).
 pub fn take_report(path: &Path) -> Option<serde_json::Value> {
     let text = std::fs::read_to_string(path).ok()?;
@@ -288,7 +293,7 @@ impl LiveArgs {
         if let Some(t) = self.stop_after {
             set.push(format!("source.stop_after_s={t}"));
         }
-        if let Some(m) = &self.mount {
+        if let Some(m) = self.mount.as_ref().filter(|_| live) {
             let parts: Vec<&str> = m.split(',').map(str::trim).collect();
             if parts.len() == 3 {
                 set.push(format!("source.mount=[{}]", parts.join(",")));

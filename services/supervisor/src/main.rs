@@ -9,6 +9,7 @@ mod inprocess;
 mod introspect;
 mod janitor;
 mod launch;
+mod launch_aiding;
 mod live;
 mod notify;
 mod output;

@@ -14,6 +14,29 @@ pub const SOLUTION_HEADER: &str =
 /// previous row (`ok`, or `gap_bridged`, `input_degraded`, `restored` joined by `|`).
 pub const STATUS_COLUMN: &str = "status";
 
+/// The extra columns of an aided run's `solution.csv`: the filter's position and heading 1σ
+/// and its status (`aided`, `coasting`, `stationary` joined by `|`; `aligning` before
+/// navigation).
+pub const AIDING_COLUMNS: &str = "sigma_e_m,sigma_n_m,sigma_u_m,sigma_heading_deg,aiding";
+
+/// The aiding column's text of `AIDING_*` bits.
+pub fn aiding_text(bits: u32) -> String {
+    let names: Vec<&str> = [
+        (ins_messages::AIDING_AIDED, "aided"),
+        (ins_messages::AIDING_COASTING, "coasting"),
+        (ins_messages::AIDING_STATIONARY, "stationary"),
+    ]
+    .iter()
+    .filter(|(b, _)| bits & b != 0)
+    .map(|(_, n)| *n)
+    .collect();
+    match (names.is_empty(), bits & ins_messages::AIDING_ON != 0) {
+        (true, false) => "aligning".into(),
+        (true, true) => "unaided".into(),
+        (false, _) => names.join("|"),
+    }
+}
+
 /// The status column's text of `NAV_*` flags.
 pub fn status_text(flags: u32) -> String {
     let names: Vec<&str> = [
@@ -56,6 +79,8 @@ pub struct Row {
     pub mode: &'static str,
     /// `NAV_*` flags of the solution (0 for an alignment row).
     pub flags: u32,
+    /// The aiding filter's σ East, North, Up [m], heading σ [deg] and `AIDING_*` status.
+    pub aid: ([f64; 4], u32),
 }
 
 impl Row {
@@ -85,6 +110,8 @@ impl Row {
 pub struct SolutionWriter {
     /// Whether rows end with the [`STATUS_COLUMN`], and the flags since the last row.
     status: Option<u32>,
+    /// Whether rows end with the [`AIDING_COLUMNS`] (an aided run).
+    aided: bool,
     out: Option<BufWriter<File>>,
     next_row_ns: Option<i64>,
     last: Option<Row>,
@@ -106,6 +133,8 @@ pub struct RowState {
     mode: String,
     #[serde(default)]
     flags: u32,
+    #[serde(default)]
+    aid: ([f64; 4], u32),
 }
 
 /// Where the writer stands: what a resumed run continues from.
@@ -120,6 +149,9 @@ pub struct WriterState {
     /// The status column's flags since the last row, if the file has the column.
     #[serde(default)]
     status: Option<u32>,
+    /// Whether the file has the aiding columns.
+    #[serde(default)]
+    aided: bool,
 }
 
 impl WriterState {
@@ -153,11 +185,19 @@ impl SolutionWriter {
 
     /// Writes to `path`, with the [`STATUS_COLUMN`] if `status` (a live run).
     pub fn create_with(path: Option<&Path>, status: bool) -> std::io::Result<Self> {
-        let header = if status {
-            format!("{SOLUTION_HEADER},{STATUS_COLUMN}")
-        } else {
-            SOLUTION_HEADER.to_string()
-        };
+        Self::create_columns(path, status, false)
+    }
+
+    /// Writes to `path`, with the [`STATUS_COLUMN`] if `status` (a live run) and the
+    /// [`AIDING_COLUMNS`] if `aided`.
+    pub fn create_columns(path: Option<&Path>, status: bool, aided: bool) -> std::io::Result<Self> {
+        let mut header = SOLUTION_HEADER.to_string();
+        if status {
+            header = format!("{header},{STATUS_COLUMN}");
+        }
+        if aided {
+            header = format!("{header},{AIDING_COLUMNS}");
+        }
         let out = match path {
             Some(p) => {
                 let mut w = BufWriter::new(File::create(p)?);
@@ -168,6 +208,7 @@ impl SolutionWriter {
         };
         Ok(SolutionWriter {
             status: status.then_some(0),
+            aided,
             out,
             next_row_ns: None,
             last: None,
@@ -201,6 +242,7 @@ impl SolutionWriter {
         };
         Ok(SolutionWriter {
             status: state.status,
+            aided: state.aided,
             out,
             next_row_ns: state.next_row_ns,
             last: state.last.as_ref().map(|r| Row {
@@ -213,6 +255,7 @@ impl SolutionWriter {
                 rpy_deg: r.rpy_deg,
                 mode: mode_name(&r.mode),
                 flags: r.flags,
+                aid: r.aid,
             }),
             last_written: state.last_written,
             rows: state.rows,
@@ -234,11 +277,13 @@ impl SolutionWriter {
                 rpy_deg: r.rpy_deg,
                 mode: r.mode.to_string(),
                 flags: r.flags,
+                aid: r.aid,
             }),
             last_written: self.last_written,
             rows: self.rows,
             bytes: self.bytes,
             status: self.status,
+            aided: self.aided,
         }
     }
 
@@ -282,6 +327,17 @@ impl SolutionWriter {
         if let Some(s) = self.status.as_mut() {
             line.push(',');
             line.push_str(&status_text(std::mem::take(s) | row.flags));
+        }
+        if self.aided {
+            let (s, bits) = row.aid;
+            line.push_str(&format!(
+                ",{:.3},{:.3},{:.3},{:.3},{}",
+                s[0],
+                s[1],
+                s[2],
+                s[3],
+                aiding_text(bits)
+            ));
         }
         if let Some(w) = &mut self.out {
             writeln!(w, "{line}")?;
@@ -327,6 +383,7 @@ pub fn alignment_row(r: &AlignmentState, site: (f64, f64, f64)) -> Row {
         ],
         mode: Mode::from_wire(r.phase).map(Mode::name).unwrap_or("idle"),
         flags: 0,
+        aid: ([0.0; 4], 0),
     }
 }
 
@@ -346,6 +403,15 @@ pub fn nav_row(n: &NavSolution) -> Row {
         ],
         mode: Mode::Navigate.name(),
         flags: n.flags,
+        aid: (
+            [
+                n.sigma_enu[0],
+                n.sigma_enu[1],
+                n.sigma_enu[2],
+                n.sigma_heading.to_degrees(),
+            ],
+            n.aiding,
+        ),
     }
 }
 
@@ -364,6 +430,7 @@ mod tests {
             rpy_deg: [0.0, 0.0, 359.99999999],
             mode: "navigate",
             flags: 0,
+            aid: ([0.0; 4], 0),
         }
     }
 

@@ -5,7 +5,7 @@ use ins_messages::{
     ALIGN_CONVERGED, ALIGN_DEGRADED, ALIGN_MOTION_DETECTED, ALIGN_REFUSED, AlignmentState, Mode,
 };
 
-use crate::launch::{ModePlan, PhaseLimits};
+use crate::launch::{HeadingPlan, ModePlan, PhaseLimits};
 
 /// A mode change, for the log and the summary.
 #[derive(Debug, Clone, PartialEq)]
@@ -119,6 +119,7 @@ impl Sequencer {
             Mode::CoarseLeveling => Some(self.plan.coarse),
             Mode::FineLeveling => Some(self.plan.fine),
             Mode::Gyrocompassing => Some(self.plan.gyrocompass),
+            Mode::GnssHeading => Some(self.plan.gnss_heading),
             _ => None,
         }
     }
@@ -154,7 +155,7 @@ impl Sequencer {
     fn decide(&mut self, r: &AlignmentState) -> Option<(Mode, String)> {
         if !matches!(
             self.mode,
-            Mode::CoarseLeveling | Mode::FineLeveling | Mode::Gyrocompassing
+            Mode::CoarseLeveling | Mode::FineLeveling | Mode::Gyrocompassing | Mode::GnssHeading
         ) {
             return None;
         }
@@ -191,11 +192,23 @@ impl Sequencer {
         if !converged && !timed_out {
             return None;
         }
-        let next = match self.mode {
-            Mode::CoarseLeveling => Mode::FineLeveling,
-            Mode::FineLeveling => Mode::Gyrocompassing,
+        let next = match (self.mode, self.plan.heading) {
+            (Mode::CoarseLeveling, HeadingPlan::Gyrocompass) => Mode::FineLeveling,
+            (Mode::CoarseLeveling, HeadingPlan::Gnss { .. }) => Mode::GnssHeading,
+            (Mode::FineLeveling, _) => Mode::Gyrocompassing,
             _ => Mode::Navigate,
         };
+        if self.mode == Mode::GnssHeading && !converged {
+            // No heading, nothing to navigate with.
+            self.timeouts.push(self.mode);
+            return Some((
+                Mode::Fault,
+                format!(
+                    "no GNSS fix faster than the heading threshold within {t:.1} s: the \
+                     heading is unknown"
+                ),
+            ));
+        }
         if converged {
             let degraded = if r.flags & ALIGN_DEGRADED != 0 {
                 " (degraded)"

@@ -108,6 +108,9 @@ pub struct RunRecord<'a> {
     pub checkpoints: u64,
     /// A live sensor's input counters (the driver's report).
     pub input: Option<Value>,
+    /// The aiding stage's report: updates used and rejected per kind, the longest outage,
+    /// the final σ (an aided run).
+    pub aiding: Option<Value>,
     /// Navigation solutions after a gap the attitude stage bridged, and the samples missing
     /// before them (by `imu_seq`).
     pub bridged: (u64, u64),
@@ -141,6 +144,31 @@ pub fn input_error_line(e: &Value) -> String {
     line
 }
 
+/// One line of the aiding stage's report: the GNSS updates used and rejected, the
+/// constraints, the longest time without GNSS, the final σ.
+pub fn aiding_line(a: &Value) -> String {
+    let kind = |k: &str| {
+        let u = &a["updates"][k];
+        (u["used"].as_u64().unwrap_or(0), u["rejected_gate"].as_u64().unwrap_or(0))
+    };
+    let (pos, pos_r) = kind("GnssPosition");
+    let (vel, vel_r) = kind("GnssVelocity");
+    let (zupt, _) = kind("ZeroVelocity");
+    let (nhc, nhc_r) = kind("NonHolonomic");
+    let sigma = &a["final_sigma_enu_m"];
+    format!(
+        "{} fixes; GNSS position {pos} used ({pos_r} rejected), velocity {vel} ({vel_r}); ZUPT \
+         {zupt}; NHC {nhc} ({nhc_r}); longest outage {:.1} s; final 1σ E {:.3} N {:.3} U \
+         {:.3} m, heading {:.2}°",
+        a["fixes"].as_u64().unwrap_or(0),
+        a["longest_outage_s"].as_f64().unwrap_or(0.0),
+        sigma[0].as_f64().unwrap_or(f64::NAN),
+        sigma[1].as_f64().unwrap_or(f64::NAN),
+        sigma[2].as_f64().unwrap_or(f64::NAN),
+        a["final_sigma_heading_deg"].as_f64().unwrap_or(f64::NAN),
+    )
+}
+
 /// The summary of a run as JSON (`summary.json`).
 pub fn summary_json(r: &RunRecord) -> Value {
     json!({
@@ -158,6 +186,7 @@ pub fn summary_json(r: &RunRecord) -> Value {
         "navigation_vs_truth": navigation_vs_truth(r),
         "samples": samples_json(r),
         "input": r.input,
+        "aiding": r.aiding,
         "gaps_bridged": json!({ "solutions": r.bridged.0, "samples": r.bridged.1 }),
         "rows": r.rows,
         "health": r.health.map(|hs| {
@@ -312,6 +341,9 @@ pub fn print_summary(s: &serde_json::Value) {
     }
     if let Some(e) = s.get("input_error").filter(|v| !v.is_null()) {
         println!("input: {}", input_error_line(e));
+    }
+    if let Some(a) = s.get("aiding").filter(|v| !v.is_null()) {
+        println!("aiding: {}", aiding_line(a));
     }
     if let Some(h) = s.get("health").filter(|v| !v.is_null()) {
         let level = match h["level"].as_u64() {

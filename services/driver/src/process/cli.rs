@@ -47,16 +47,52 @@ pub enum FormatArg {
     Psins,
     /// KF-GINS IMU text (front-right-down).
     Kfgins,
+    /// Another logger's CSV, its columns, units, time base and mounting given by
+    /// `--imu-columns` (JSON of `ins_imu::CsvDescription`; the launch file's
+    /// `[source.columns]`).
+    Described,
 }
 
-impl From<FormatArg> for Format {
-    fn from(f: FormatArg) -> Format {
-        match f {
-            FormatArg::Csv => Format::Csv,
-            FormatArg::Psins => Format::Psins,
-            FormatArg::Kfgins => Format::KfGins,
+impl FormatArg {
+    /// The reader's format; `None` for a described CSV (opened with its description).
+    pub fn format(self) -> Option<Format> {
+        match self {
+            FormatArg::Csv => Some(Format::Csv),
+            FormatArg::Psins => Some(Format::Psins),
+            FormatArg::Kfgins => Some(Format::KfGins),
+            FormatArg::Described => None,
         }
     }
+}
+
+fn parse_description(text: &str) -> Result<ins_imu::CsvDescription, String> {
+    serde_json::from_str(text).map_err(|e| format!("not a column description: {e}"))
+}
+
+/// Format of `--gnss`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum GnssFormatArg {
+    /// RTKLIB `.pos` solution text.
+    RtklibPos,
+    /// NMEA 0183 sentences.
+    Nmea,
+}
+
+impl From<GnssFormatArg> for ins_gnss::GnssFormat {
+    fn from(f: GnssFormatArg) -> ins_gnss::GnssFormat {
+        match f {
+            GnssFormatArg::RtklibPos => ins_gnss::GnssFormat::RtklibPos,
+            GnssFormatArg::Nmea => ins_gnss::GnssFormat::Nmea,
+        }
+    }
+}
+
+/// The outages of `--gnss-outages`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Outages(pub Vec<super::gnss::Outage>);
+
+fn parse_outage_list(text: &str) -> Result<Outages, String> {
+    super::gnss::parse_outages(text).map(Outages)
 }
 
 /// Protocol of a live sensor.
@@ -132,6 +168,11 @@ pub struct DriverCli {
     /// Format of --imu [default: from the extension: .csv, .imu (psins), .txt (kfgins)].
     #[arg(long, value_enum, requires = "imu", help_heading = "Replay")]
     pub imu_format: Option<FormatArg>,
+    /// The columns of a described CSV (`--imu-format described`), as JSON: `{"gps_week":
+    /// "gps_week", "gps_tow": "gps_tow_s", "gyro": [..3], "accel": [..3], "kind": "rates",
+    /// "units": {"gyro": "deg/s", "accel": "g"}, "time_offset_s": -0.125, "mounting": [[..]]}`.
+    #[arg(long, value_name = "JSON", value_parser = parse_description, help_heading = "Replay")]
+    pub imu_columns: Option<ins_imu::CsvDescription>,
     /// Replay the raw IMU samples and height aiding of this MCAP recording (`ins run
     /// --record`) exactly as they were published.
     #[arg(long, value_name = "FILE.mcap", conflicts_with_all = ["imu", "baro"],
@@ -232,6 +273,23 @@ pub struct DriverCli {
     /// 1σ of the height aiding [m].
     #[arg(long, default_value_t = 1.0, help_heading = "Aiding")]
     pub baro_sigma_m: f64,
+    /// GNSS fixes to publish interleaved in time (`ins/v1/aiding/gnss`): an RTKLIB `.pos`
+    /// solution file or NMEA 0183 sentences (GGA, RMC, VTG, GST).
+    #[arg(long, value_name = "PATH", help_heading = "Aiding")]
+    pub gnss: Option<PathBuf>,
+    /// Format of --gnss [default: from the content, then the extension].
+    #[arg(long, value_enum, requires = "gnss", help_heading = "Aiding")]
+    pub gnss_format: Option<GnssFormatArg>,
+    /// Withhold the fixes of these outages: START:LEN[,START:LEN…], seconds from the first
+    /// fix (for outage tests).
+    #[arg(long, value_name = "START:LEN,…", value_parser = parse_outage_list,
+          requires = "gnss", help_heading = "Aiding")]
+    pub gnss_outages: Option<Outages>,
+    /// Added to the fixes' times to put them on the IMU's time scale [s] (0 when both are GPS
+    /// time, as a described CSV with GPS week and time of week is).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, requires = "gnss",
+          help_heading = "Aiding")]
+    pub gnss_time_offset_s: f64,
 
     /// Publish in real time (sample time = wall time) [default: as fast as the consumers
     /// take the samples].

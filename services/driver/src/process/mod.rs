@@ -24,6 +24,7 @@
 
 mod cli;
 mod error_report;
+mod gnss;
 mod live;
 mod open;
 mod outputs;
@@ -46,7 +47,11 @@ use crate::truth::TruthCsvWriter;
 use outputs::Outputs;
 use stream::Driver;
 
-pub use cli::{DriverCli, EXIT_STATUS_HELP, FormatArg, GradeArg, OnError, Protocol, SimKind};
+pub use cli::{
+    DriverCli, EXIT_STATUS_HELP, FormatArg, GnssFormatArg, GradeArg, OnError, Outages, Protocol,
+    SimKind,
+};
+pub use gnss::{GnssCounts, GnssFeed, Outage, parse_outages};
 pub use error_report::{Unread, report_json as error_report_json, unread_after};
 pub use live::input_report_json;
 pub use open::{open_source, road_script};
@@ -70,6 +75,9 @@ pub enum DriverError {
     /// time): its configuration must change.
     #[error("{0}")]
     Sensor(#[from] ins_imu::xsens::XsensError),
+    /// Bad GNSS input (`--gnss`): `file:line: field: problem`.
+    #[error("{0}")]
+    Gnss(#[from] ins_gnss::GnssError),
 }
 
 impl DriverError {
@@ -80,6 +88,7 @@ impl DriverError {
             DriverError::Sim(e) => e.exit_code(),
             DriverError::Setup(_) => 1,
             DriverError::Sensor(_) => 17,
+            DriverError::Gnss(e) => e.exit_code(),
         }
     }
 }
@@ -141,6 +150,21 @@ fn run_live(cli: &DriverCli) -> (Option<Summary>, Result<(), DriverError>) {
     }
 }
 
+/// Opens `--gnss`, if given.
+pub fn open_gnss(cli: &DriverCli) -> Result<Option<gnss::GnssFeed>, ins_gnss::GnssError> {
+    let Some(path) = &cli.gnss else {
+        return Ok(None);
+    };
+    gnss::GnssFeed::open(
+        path,
+        cli.gnss_format.map(Into::into),
+        cli.gnss_outages.clone().map(|o| o.0).unwrap_or_default(),
+        cli.gnss_time_offset_s,
+        cli.on_error == OnError::Skip,
+    )
+    .map(Some)
+}
+
 /// Runs the driver: returns what was published (once the stage is up) and the outcome.
 pub fn run(cli: &DriverCli) -> (Option<Summary>, Result<(), DriverError>) {
     if let Err(e) = Pacer::new(cli.pace()) {
@@ -160,6 +184,7 @@ pub fn run(cli: &DriverCli) -> (Option<Summary>, Result<(), DriverError>) {
             .map(|p| BaroReader::open(p).map(AidingInput::File))
             .transpose(),
     };
+    let gnss = open_gnss(cli);
     let truth_csv = match cli
         .truth_csv
         .as_ref()
@@ -193,10 +218,11 @@ pub fn run(cli: &DriverCli) -> (Option<Summary>, Result<(), DriverError>) {
 
     let names: Vec<&str> = cli.wait_ready.iter().map(String::as_str).collect();
     let timeout = Duration::from_secs_f64(cli.ready_timeout_s.max(0.0));
-    let input_error = match (source, baro) {
-        (Err(e), _) => Some(e),
-        (_, Err(e)) => Some(e.into()),
-        (Ok(source), Ok(baro)) => {
+    let input_error = match (source, baro, gnss) {
+        (Err(e), _, _) => Some(e),
+        (_, Err(e), _) => Some(e.into()),
+        (_, _, Err(e)) => Some(e.into()),
+        (Ok(source), Ok(baro), Ok(gnss)) => {
             let restored = match stage.restore::<recovery::DriverState>(recovery::STATE_FORMAT) {
                 Ok(r) => r,
                 Err(e) => return (None, Err(DriverError::Setup(e.to_string()))),
@@ -207,6 +233,7 @@ pub fn run(cli: &DriverCli) -> (Option<Summary>, Result<(), DriverError>) {
                 stage.wait_for_ready(&names, timeout)
             };
             let mut driver = Driver::new(&stage, &mut outputs, source, baro, truth_csv, cli);
+            driver.set_gnss(gnss);
             if let Some(r) = restored {
                 driver.resume_from(r.state);
             }

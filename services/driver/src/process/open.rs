@@ -2,9 +2,9 @@
 //! (with the scripted drive of `--sim road`), and the bad-line policy.
 
 use super::DriverError;
-use super::cli::{DriverCli, GradeArg, OnError, SimKind};
+use super::cli::{DriverCli, FormatArg, GradeArg, OnError, SimKind};
 use crate::error::ErrorPolicy;
-use crate::replay::{Format, ReplayConfig};
+use crate::replay::ReplayConfig;
 use crate::sensor::{Grade, ImuErrors};
 use crate::sim::{SimConfig, Simulator};
 use crate::source::Source;
@@ -51,9 +51,18 @@ pub fn open_source(cli: &DriverCli) -> Result<Source, DriverError> {
             policy: policy(cli.on_error),
             ..ReplayConfig::default()
         };
+        if cli.imu_format == Some(FormatArg::Described) {
+            let Some(desc) = &cli.imu_columns else {
+                return Err(DriverError::Setup(
+                    "--imu-format described needs --imu-columns (the column description)".into(),
+                ));
+            };
+            let replay = ins_imu::Replay::open_described(path, desc, config)?;
+            return Ok(Source::Replay(Box::new(replay)));
+        }
         return Ok(Source::open_replay(
             path,
-            cli.imu_format.map(Format::from),
+            cli.imu_format.and_then(FormatArg::format),
             config,
         )?);
     }

@@ -1,9 +1,12 @@
 //! The three publishers of the driver and the end of their streams: each stream gets its
 //! end-of-stream sample once, flagged as a stream error after a failure.
 
-use ins_messages::topics::{Delivery, HeightAidingTopic, RawImuTopic, Topic, TruthTopic};
+use ins_messages::topics::{
+    Delivery, GnssTopic, HeightAidingTopic, RawImuTopic, Topic, TruthTopic,
+};
 use ins_messages::{
-    HEADER_END_OF_STREAM, HEADER_STREAM_ERROR, Header, HeightAiding, RawImu, TruthSample,
+    GnssFix, HEADER_END_OF_STREAM, HEADER_STREAM_ERROR, Header, HeightAiding, RawImu,
+    TruthSample,
 };
 use ins_runtime::{Output, Stage, mono_ns};
 
@@ -14,7 +17,9 @@ pub(super) struct Outputs {
     pub(super) imu: Output<RawImuTopic>,
     pub(super) truth: Output<TruthTopic>,
     pub(super) aiding: Output<HeightAidingTopic>,
+    pub(super) gnss: Output<GnssTopic>,
     pub(super) truth_open: bool,
+    pub(super) gnss_open: bool,
     aiding_open: bool,
     imu_open: bool,
     pub(super) aiding_count: u64,
@@ -39,7 +44,11 @@ impl Outputs {
             aiding: stage
                 .publisher::<HeightAidingTopic>()
                 .map_err(|e| setup("publisher")(&e))?,
+            gnss: stage
+                .publisher::<GnssTopic>()
+                .map_err(|e| setup("publisher")(&e))?,
             truth_open: true,
+            gnss_open: true,
             aiding_open: true,
             imu_open: true,
             aiding_count: 0,
@@ -104,6 +113,23 @@ impl Outputs {
         Ok(())
     }
 
+    /// Ends the GNSS stream, if still open.
+    pub(super) fn end_gnss(
+        &mut self,
+        next_seq: u64,
+        t_ns: i64,
+        error: bool,
+    ) -> Result<(), DriverError> {
+        if std::mem::take(&mut self.gnss_open) {
+            let sample = GnssFix {
+                header: Self::eos_header(next_seq, t_ns, error),
+                ..GnssFix::default()
+            };
+            self.gnss.publish(sample).map_err(|e| setup("GNSS")(&e))?;
+        }
+        Ok(())
+    }
+
     /// Ends every stream still open; the IMU stream last.
     pub(super) fn end_all(
         &mut self,
@@ -113,6 +139,7 @@ impl Outputs {
     ) -> Result<(), DriverError> {
         let a = self.end_aiding(next_seq, t_ns, error);
         let b = self.end_truth(next_seq, t_ns, error);
+        let c = self.end_gnss(next_seq, t_ns, error);
         if std::mem::take(&mut self.imu_open) {
             let sample = RawImu {
                 header: Self::eos_header(next_seq, t_ns, error),
@@ -120,6 +147,6 @@ impl Outputs {
             };
             self.imu.publish(sample).map_err(|e| setup("raw IMU")(&e))?;
         }
-        a.and(b)
+        a.and(b).and(c)
     }
 }

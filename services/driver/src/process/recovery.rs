@@ -60,6 +60,9 @@ pub(super) struct DriverState {
     pub aiding_count: u64,
     pub truth_open: bool,
     pub aiding_open: bool,
+    /// The GNSS feed's counts and whether its stream is open.
+    pub gnss: super::gnss::GnssCounts,
+    pub gnss_open: bool,
     /// The pacing's anchor (sample time, CLOCK_MONOTONIC), so a successor keeps the schedule.
     pub pace_anchor: Option<(i64, u64)>,
 }

@@ -50,6 +50,8 @@ pub(super) struct Driver<'a> {
     cutter: Cutter,
     /// The state to resume from (a restarted driver).
     restored: Option<DriverState>,
+    /// The GNSS fixes (`--gnss`).
+    gnss: Option<super::gnss::GnssFeed>,
 }
 
 impl<'a> Driver<'a> {
@@ -80,7 +82,39 @@ impl<'a> Driver<'a> {
             logged_baro_skip: false,
             cutter: Cutter::new(cli.checkpoint_s),
             restored: None,
+            gnss: None,
         }
+    }
+
+    /// Takes the GNSS fixes to interleave (`--gnss`).
+    pub(super) fn set_gnss(&mut self, gnss: Option<super::gnss::GnssFeed>) {
+        self.gnss = gnss;
+    }
+
+    /// Publishes the fixes earlier than `t_ns` (all with `None`), and ends the GNSS stream
+    /// when they are exhausted (at once without `--gnss`).
+    fn publish_gnss_before(&mut self, t_ns: Option<i64>) -> Result<(), DriverError> {
+        let Some(feed) = self.gnss.as_mut() else {
+            return self.outputs.end_gnss(self.next_seq, self.last_t_ns, false);
+        };
+        while let Some(fix) = feed.take_before(t_ns, self.next_seq)? {
+            self.outputs
+                .gnss
+                .publish(fix)
+                .map_err(|e| setup("GNSS")(&e))?;
+        }
+        if feed.is_exhausted() {
+            self.outputs.end_gnss(self.next_seq, self.last_t_ns, false)?;
+        }
+        Ok(())
+    }
+
+    /// Reads the fixes a predecessor published up to `t_ns` again, without publishing.
+    fn skip_gnss_before(&mut self, t_ns: i64) -> Result<(), DriverError> {
+        if let Some(feed) = self.gnss.as_mut() {
+            while feed.take_before(Some(t_ns), 0)?.is_some() {}
+        }
+        Ok(())
     }
 
     /// Resumes where a predecessor stopped: the source is read up to that point again when
@@ -99,6 +133,8 @@ impl<'a> Driver<'a> {
             aiding_count: self.outputs.aiding_count,
             truth_open: self.outputs.truth_open,
             aiding_open: self.outputs.aiding_open(),
+            gnss: self.gnss.as_ref().map(|g| g.counts).unwrap_or_default(),
+            gnss_open: self.outputs.gnss_open,
             pace_anchor: self.pacer.anchor_mono(),
         }
     }
@@ -126,6 +162,7 @@ impl<'a> Driver<'a> {
             while self.pending_baro.is_some_and(|b| b.t_ns < record.t_ns) {
                 self.pending_baro = self.pull_baro()?;
             }
+            self.skip_gnss_before(record.t_ns)?;
             if let (Some(w), Some(t)) = (self.truth_csv.as_mut(), truth) {
                 w.write(&t)
                     .map_err(|e| setup("writing the truth file")(&e))?;
@@ -138,6 +175,10 @@ impl<'a> Driver<'a> {
         self.outputs.aiding_count = state.aiding_count;
         self.outputs.truth_open = state.truth_open;
         self.outputs.set_aiding_open(state.aiding_open);
+        self.outputs.gnss_open = state.gnss_open;
+        if let Some(g) = self.gnss.as_mut() {
+            g.counts = state.gnss;
+        }
         self.pacer.set_anchor_mono(state.pace_anchor);
         tracing::info!(
             next_seq = self.next_seq,
@@ -263,6 +304,9 @@ impl<'a> Driver<'a> {
             if self.pending_baro.is_none() {
                 self.outputs.end_aiding(0, 0, false)?;
             }
+            if self.gnss.as_ref().is_none_or(|g| g.is_exhausted()) {
+                self.outputs.end_gnss(0, 0, false)?;
+            }
             // A successor always finds a checkpoint, even of nothing published yet.
             self.checkpoint()?;
         }
@@ -286,6 +330,7 @@ impl<'a> Driver<'a> {
             };
             let (record, truth) = item?;
             self.publish_baro_before(Some(record.t_ns))?;
+            self.publish_gnss_before(Some(record.t_ns))?;
             if paced {
                 let mut wait = self.pacer.wait(record.t_ns, Instant::now());
                 while !wait.is_zero() {
@@ -335,6 +380,7 @@ impl<'a> Driver<'a> {
         }
         self.wake(&mut unwoken, &mut truth_unwoken)?;
         self.publish_baro_before(None)?;
+        self.publish_gnss_before(None)?;
         progress.done(k.saturating_sub(1));
         Ok(End::Done)
     }

@@ -1,5 +1,6 @@
 //! One module per subcommand; each keeps its logic in the libraries and modules it calls.
 
+pub mod aiding_args;
 pub mod bench;
 pub mod calibrate;
 pub mod doctor;

@@ -109,6 +109,9 @@ pub struct RunArgs {
     /// Live sensor options (`--serial`, `--udp`, `--protocol`, …).
     #[command(flatten)]
     pub live: crate::live::LiveArgs,
+    /// Aided navigation options (`--gnss`, `--gnss-outages`, `--lever-arm`, …).
+    #[command(flatten)]
+    pub aiding: super::aiding_args::AidingArgs,
     /// Record the run to FILE.mcap: its raw inputs (to replay it exactly with `ins replay`)
     /// and channels Foxglove and Lichtblick show (map, pose, plots).
     #[arg(long, value_name = "FILE.mcap", conflicts_with_all = ["resume", "in_process"])]
@@ -161,6 +164,10 @@ impl RunArgs {
         if self.realtime {
             a.push("--realtime".into());
         }
+        a.extend(self.aiding.to_args());
+        if let (Some(m), None, None) = (&self.live.mount, &self.live.serial, &self.live.udp) {
+            a.extend(["--mount".into(), m.clone()]);
+        }
         for s in &self.set {
             a.extend(["--set".into(), s.clone()]);
         }
@@ -212,12 +219,20 @@ pub fn run(command: RunCommand) -> Result<(), crate::Failure> {
         return resume(dir);
     }
     let mut set = Vec::new();
+    let (origin, text, base) = launch::read(args.launch.as_deref()).map_err(|e| e.to_string())?;
+    // A launch file that describes its CSV's columns keeps them for another --imu file.
+    let described = toml::from_str::<toml::Table>(&text)
+        .ok()
+        .and_then(|t| t.get("source")?.as_table()?.get("columns").cloned())
+        .is_some();
     if let Some(imu) = &args.imu {
         if !imu.is_file() {
             return Err(format!("--imu {}: no such file", imu.display()).into());
         }
         set.push("source.kind=replay".to_string());
         set.push(format!("source.path={}", absolute(imu)));
+    }
+    if let Some(imu) = args.imu.as_ref().filter(|_| !described || args.imu_format.is_some()) {
         let format = args
             .imu_format
             .map(|f| f.name().to_string())
@@ -273,7 +288,18 @@ pub fn run(command: RunCommand) -> Result<(), crate::Failure> {
     if let Some(o) = &args.out {
         set.push(format!("output.dir={}", absolute(o)));
     }
+    let live = args.live.serial.is_some() || args.live.udp.is_some();
+    match (&args.live.mount, live) {
+        (Some(m), false) if described => set.push(super::aiding_args::mounting_override(m)?),
+        (Some(_), false) => {
+            return Err("--mount for a replay needs a described CSV (a launch file with                         [source] columns, as launch/gnss-drive.toml): the other formats are in                         the body frame already"
+                .to_string()
+                .into());
+        }
+        _ => {}
+    }
     set.extend(args.live.overrides()?);
+    set.extend(args.aiding.overrides()?);
     if let Some(r) = &args.record {
         set.push(format!("output.record={}", absolute(r)));
     }
@@ -292,7 +318,6 @@ pub fn run(command: RunCommand) -> Result<(), crate::Failure> {
         .map(|s| triple(s, "--initial-velocity"))
         .transpose()?
         .unwrap_or([0.0; 3]);
-    let (origin, text, base) = launch::read(args.launch.as_deref()).map_err(|e| e.to_string())?;
     let plan = launch::load_text(&origin, &text, &base, &set).map_err(|e| e.to_string())?;
     if args.in_process && plan.source.is_live() {
         return Err(

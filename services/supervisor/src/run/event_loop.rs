@@ -500,7 +500,7 @@ impl<'a> Supervisor<'a> {
                 self.navigation.start = Some(next);
                 let cmd = self
                     .commander
-                    .command(Mode::Navigate, next, Some((r.q_bn, [0.0; 3])));
+                    .navigate(next, &r, self.plan.mode_plan.heading);
                 self.navigation.command = Some(cmd);
                 cmd
             }
@@ -953,6 +953,7 @@ impl<'a> Supervisor<'a> {
             holes: self.accounting.holes(),
             checkpoints: self.keeper.received(),
             input: None,
+            aiding: None,
             bridged: self.bridged,
         }
     }
@@ -1058,21 +1059,26 @@ pub(super) fn consumers_of(plan: &LaunchPlan, active: &[String]) -> BTreeMap<Str
     };
     let mut m = BTreeMap::new();
     let baro = plan.baro.is_some();
-    m.insert(
-        "driver".into(),
-        list(if baro {
-            &["calibration", "navigation", "supervisor"]
-        } else {
-            &["calibration", "supervisor"]
-        }),
-    );
+    let mut driver = vec!["calibration", "supervisor"];
+    if baro {
+        driver.push("navigation");
+    }
+    if plan.aiding.is_some() {
+        // The GNSS fixes: the aiding stage, and the alignment for the heading.
+        driver.extend(["aiding", "alignment"]);
+    }
+    m.insert("driver".into(), list(&driver));
     m.insert(
         "calibration".into(),
-        list(&["alignment", "attitude", "supervisor"]),
+        list(&["alignment", "attitude", "aiding", "supervisor"]),
     );
     m.insert("alignment".into(), list(&["supervisor"]));
     m.insert("attitude".into(), list(&["navigation", "supervisor"]));
-    m.insert("navigation".into(), list(&["attitude", "supervisor"]));
+    m.insert(
+        "navigation".into(),
+        list(&["attitude", "aiding", "supervisor"]),
+    );
+    m.insert("aiding".into(), list(&["attitude", "navigation", "supervisor"]));
     m.insert("health".into(), list(&["supervisor"]));
     m
 }

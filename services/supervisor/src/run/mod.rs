@@ -20,7 +20,7 @@ use ins_runtime::cleanup::cleanup_dead_nodes;
 
 use crate::checkpoints::CheckpointKeeper;
 use crate::commander::Commander;
-use crate::launch::{LaunchPlan, STAGES, SourcePlan};
+use crate::launch::{LaunchPlan, SourcePlan};
 use crate::output::SolutionWriter;
 use crate::process::Children;
 use crate::summary::{print_summary, summary_json};
@@ -122,6 +122,7 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     let error_report = crate::live::error_report_path(&plan.runtime.domain);
     // An earlier run's report of the same domain name is not this run's.
     let _ = std::fs::remove_file(&error_report);
+    let _ = std::fs::remove_file(crate::live::aiding_report_path(&plan.runtime.domain));
     let recording = crate::recording::start(plan, &domain, opts)?;
     let mut children = start_stages(plan, aligning, resume.as_ref().map(|r| &r.restore))?;
     mark("stages started");
@@ -199,6 +200,11 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     }
     if let Some(e) = crate::live::take_report(&error_report) {
         record.input_error = Some(e);
+    }
+    if plan.aiding.is_some() {
+        record.aiding = crate::live::take_report(&crate::live::aiding_report_path(
+            &plan.runtime.domain,
+        ));
     }
     let mut summary = summary_json(&record);
     if let Some(r) = recorded
@@ -317,9 +323,9 @@ fn resume_inputs(plan: &LaunchPlan, opts: &RunOptions) -> Result<Option<ResumeIn
         .ok_or_else(|| RunFailure::Setup("the state holds no cut to resume from".into()))?;
     let checkpoints =
         persist::cut_checkpoints(state, &dir).map_err(|e| RunFailure::Setup(e.to_string()))?;
-    let active: Vec<String> = STAGES
+    let active: Vec<String> = plan
+        .active_stages(opts.initial_attitude.is_none())
         .iter()
-        .filter(|s| opts.initial_attitude.is_none() || **s != "alignment")
         .map(|s| s.to_string())
         .collect();
     let consumers = event_loop::consumers_of(plan, &active);
@@ -348,11 +354,7 @@ fn start_stages(
     aligning: bool,
     restore: Option<&std::collections::BTreeMap<String, Vec<String>>>,
 ) -> Result<Children, RunFailure> {
-    let active: Vec<&str> = STAGES
-        .iter()
-        .copied()
-        .filter(|s| aligning || *s != "alignment")
-        .collect();
+    let active: Vec<&str> = plan.active_stages(aligning);
     let stages = active
         .iter()
         .map(|name| {
@@ -377,7 +379,11 @@ fn open_writer(
     let path = plan.output_dir.as_ref().map(|d| d.join("solution.csv"));
     match resume {
         Some(state) => SolutionWriter::resume(path.as_deref(), state),
-        None => SolutionWriter::create_with(path.as_deref(), plan.source.is_live()),
+        None => SolutionWriter::create_columns(
+            path.as_deref(),
+            plan.source.is_live(),
+            plan.aiding.is_some(),
+        ),
     }
     .map_err(|e| RunFailure::Setup(format!("cannot write solution.csv: {e}")))
 }

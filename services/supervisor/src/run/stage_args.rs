@@ -1,7 +1,7 @@
 //! The command line the supervisor gives each stage: the runtime options of the launch
 //! file, the stage's own options from the plan, then the launch file's `args` for the stage.
 
-use crate::launch::{LaunchPlan, SourcePlan};
+use crate::launch::{HeadingPlan, LaunchPlan, SourcePlan};
 
 /// The arguments the supervisor gives a stage.
 pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String> {
@@ -77,10 +77,17 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
                 SourcePlan::Recording { path } => {
                     a.extend(["--recording".into(), path.display().to_string()]);
                 }
-                SourcePlan::Replay { path, format } => {
+                SourcePlan::Replay {
+                    path,
+                    format,
+                    columns,
+                } => {
                     a.extend(["--imu".into(), path.display().to_string()]);
                     if let Some(f) = format {
                         a.extend(["--imu-format".into(), f.clone()]);
+                    }
+                    if let Some(c) = columns {
+                        a.extend(["--imu-columns".into(), c.clone()]);
                     }
                 }
                 SourcePlan::Live(live) => {
@@ -93,6 +100,23 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
             }
             let report = crate::live::error_report_path(&rt.domain);
             a.extend(["--error-report".into(), report.display().to_string()]);
+            if let Some(aid) = &plan.aiding {
+                a.extend(["--gnss".into(), aid.gnss.display().to_string()]);
+                if let Some(f) = &aid.gnss_format {
+                    a.extend(["--gnss-format".into(), f.clone()]);
+                }
+                if !aid.outages.is_empty() {
+                    let list: Vec<String> =
+                        aid.outages.iter().map(|o| format!("{}:{}", o[0], o[1])).collect();
+                    a.extend(["--gnss-outages".into(), list.join(",")]);
+                }
+                if aid.time_offset_s != 0.0 {
+                    a.extend([
+                        "--gnss-time-offset-s".into(),
+                        aid.time_offset_s.to_string(),
+                    ]);
+                }
+            }
             if let Some(s) = plan.speed {
                 a.extend(["--speed".into(), s.to_string()]);
             }
@@ -114,8 +138,41 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
                 "--checkpoint-s".into(),
                 plan.mode_plan.checkpoint_s.to_string(),
             ]);
+            if let (HeadingPlan::Gnss { .. }, Some(aid)) = (plan.mode_plan.heading, &plan.aiding) {
+                a.extend([
+                    "--aligner".into(),
+                    "gnss".into(),
+                    "--gnss-config".into(),
+                    aid.config_json.clone(),
+                ]);
+            }
         }
-        "navigation" if plan.baro.is_some() => a.push("--baro".into()),
+        "attitude" | "navigation" => {
+            if name == "navigation" && plan.baro.is_some() {
+                a.push("--baro".into());
+            }
+            if let Some(aid) = &plan.aiding {
+                // The filter's frame: corrections need no wander angle.
+                a.extend([
+                    "--aiding-lag".into(),
+                    aid.lag.to_string(),
+                    "--mechanization".into(),
+                    "local-level".into(),
+                ]);
+            }
+        }
+        "aiding" => {
+            if let Some(aid) = &plan.aiding {
+                a.extend([
+                    "--config".into(),
+                    aid.config_json.clone(),
+                    "--checkpoint-s".into(),
+                    plan.mode_plan.checkpoint_s.to_string(),
+                ]);
+                let report = crate::live::aiding_report_path(&rt.domain);
+                a.extend(["--report".into(), report.display().to_string()]);
+            }
+        }
         "health" => {
             a.extend([
                 "--stale-after-ms".into(),
