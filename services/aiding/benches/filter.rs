@@ -1,6 +1,7 @@
 //! Cost of the filter's steps: one propagation per IMU sample (Δt = 10 ms) and per decimated
-//! step (Δt = 100 ms), Van Loan's exact reference for comparison, one update of each kind,
-//! and the `AidedFilter` per IMU sample at 100 Hz. A plain `Instant` loop; the updates restore
+//! step (Δt = 100 ms) with all 21 states and with the 15 of no scale factors, the dense
+//! discretization and Van Loan's exact reference for comparison, one update of each kind, and
+//! the `AidedFilter` per IMU sample at 100 Hz. A plain `Instant` loop; the updates restore
 //! the covariance before each call (its copy is timed and subtracted), so every update works on
 //! the same P.
 //!
@@ -9,7 +10,7 @@
 use std::hint::black_box;
 use std::time::Instant;
 
-use ins_aiding::dynamics::{process_noise_density, system_matrix, van_loan};
+use ins_aiding::dynamics::{discretize, process_noise_density, system_matrix, van_loan};
 use ins_aiding::measurement::{
     GnssPosition, GnssQuality, GnssVelocity, HeightFix, Measurement, ZeroRate,
 };
@@ -51,10 +52,18 @@ fn main() {
         lever_arm_b: [0.2, 1.0, 1.2],
         ..Default::default()
     };
-    let mut f = ErrorStateFilter::new(cfg).expect("config");
-    propagation(&mut f, &nav);
-    let (pos, vel) = updates(&mut f, &nav);
-    driver(&traj, cfg, &pos, &vel);
+    for scale_factors in [true, false] {
+        let cfg = FilterConfig {
+            scale_factors,
+            ..cfg
+        };
+        let states = if scale_factors { 21 } else { 15 };
+        println!("-- {states} states");
+        let mut f = ErrorStateFilter::new(cfg).expect("config");
+        propagation(&mut f, &nav);
+        let (pos, vel) = updates(&mut f, &nav);
+        driver(&traj, cfg, &pos, &vel);
+    }
 }
 
 /// One propagation per IMU sample and per decimated step, and Van Loan's reference.
@@ -70,7 +79,16 @@ fn propagation(f: &mut ErrorStateFilter, nav: &NavPoint) {
         println!("propagate {label}: {:.1} µs", ns / 1e3);
     }
     let fm = system_matrix(f.model(), &at);
-    let q = process_noise_density(&f.config().noise, true);
+    let q = process_noise_density(&f.config().noise, f.config().scale_factors);
+    let p = *f.covariance();
+    let ns = time(5_000, || {
+        let (phi, qk) = discretize(black_box(&fm), &q, 0.1);
+        black_box(phi * p * phi.transpose() + qk);
+    });
+    println!(
+        "  (the dense path it replaced, Φ to 4th order and Φ P Φᵀ in 21 × 21, 100 ms: {:.1} µs)",
+        ns / 1e3
+    );
     let ns = time(500, || {
         black_box(van_loan(black_box(&fm), &q, 0.1));
     });

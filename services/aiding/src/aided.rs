@@ -270,6 +270,23 @@ impl AidedFilter {
         Some(apply_correction(&v, &x, &self.filter.config().ellipsoid))
     }
 
+    /// Adds the variances `q` to the diagonal of P now ([`ErrorStateFilter::add_variance`]):
+    /// the reset of a filter that has lost its way.
+    pub fn add_variance(&mut self, q: &StateVector) {
+        self.filter.add_variance(q);
+    }
+
+    /// The filter's prediction of the received solution `nav` before it processes it: `nav`
+    /// with the in-flight corrections not yet due at `nav.imu_seq` (as last predicted) and
+    /// the current estimate removed. This is what a measurement at `nav` is compared with, up
+    /// to the propagation of the in-flight corrections over the samples since the last one
+    /// (read only: for scoring a solution before an update).
+    pub fn prior_solution(&self, nav: &NavPoint) -> NavPoint {
+        let v = self.virtual_solution(nav, nav.imu_seq);
+        let x = Correction::from_vector(self.filter.error_state());
+        apply_correction(&v, &x, &self.filter.config().ellipsoid)
+    }
+
     /// The filter's best estimate of the total sensor errors relative to the compensation in
     /// force when it started: the published corrections, the parts of the in-flight ones their
     /// predictions changed, and the unpublished estimate.
@@ -280,6 +297,19 @@ impl AidedFilter {
         }
         e.accumulate(&Correction::from_vector(self.filter.error_state()));
         e
+    }
+
+    /// Whether [`AidedFilter::step`] at the next sample `seq` would propagate even without
+    /// measurements (its block is full, or a correction falls due), so that a caller can put
+    /// its optional measurements (constraints) there at no extra cost.
+    pub fn propagates_at(&self, seq: u64) -> bool {
+        let next = self.s.last.is_some_and(|(l, _)| seq == l + 1);
+        let full = self.s.block.samples + 1 >= self.filter.config().decimation;
+        let due = self
+            .in_flight
+            .front()
+            .is_some_and(|c| c.apply_at_seq <= seq);
+        !next || full || due
     }
 
     /// Processes the solution of one IMU sample and the measurements valid at it; returns the
@@ -374,7 +404,7 @@ impl AidedFilter {
             let at = self.virtual_solution(&received, seq);
             let phi = self.filter.propagate(&at.linearization(), block.dt);
             for c in self.in_flight.iter_mut() {
-                c.predicted = phi * c.predicted;
+                c.predicted = phi.apply(&c.predicted);
             }
         }
         while let Some(c) = self.in_flight.front() {

@@ -131,6 +131,11 @@ pub struct FilterConfig {
     pub nhc_sigma: [f64; 2],
     /// GNSS antenna lever arm l_b, body right-forward-up from the IMU \[m\].
     pub lever_arm_b: [f64; 3],
+    /// Where the non-holonomic constraint holds, body right-forward-up from the IMU \[m\]
+    /// (default 0: at the IMU). A car's constraint holds at the rear (unsteered) axle: a point
+    /// ahead of or behind it slides sideways at ω_z times its distance in a turn, so give the
+    /// rear axle's centre on the ground.
+    pub nhc_lever_arm_b: [f64; 3],
     /// Body → vehicle mounting matrix C_vb, row-major (`c_vb[i][j]`: vehicle axis i, body axis
     /// j); identity when the IMU axes are the vehicle's.
     pub c_vb: [[f64; 3]; 3],
@@ -163,6 +168,7 @@ impl Default for FilterConfig {
             zaru_sigma: 1e-4,
             nhc_sigma: [0.2, 0.2],
             lever_arm_b: [0.0; 3],
+            nhc_lever_arm_b: [0.0; 3],
             c_vb: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
             decimation: 1,
             feedback_lag: 64,
@@ -225,6 +231,11 @@ impl FilterConfig {
         Vector3::from(self.lever_arm_b)
     }
 
+    /// The non-holonomic constraint's lever arm as a vector.
+    pub fn nhc_lever_arm(&self) -> Vector3<f64> {
+        Vector3::from(self.nhc_lever_arm_b)
+    }
+
     /// The mounting matrix C_vb.
     pub fn mounting(&self) -> Matrix3<f64> {
         Matrix3::from_fn(|i, j| self.c_vb[i][j])
@@ -272,6 +283,9 @@ impl FilterConfig {
         positive("nhc_sigma", self.nhc_sigma[1])?;
         for v in self.lever_arm_b {
             check("lever_arm_b", v, v.is_finite(), "finite")?;
+        }
+        for v in self.nhc_lever_arm_b {
+            check("nhc_lever_arm_b", v, v.is_finite(), "finite")?;
         }
         let c = self.mounting();
         let deviation = (c.transpose() * c - Matrix3::identity()).amax();

@@ -19,7 +19,7 @@ use ins_navmath::{
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::dynamics::{ErrorModel, Linearization, system_matrix, transition};
+use crate::dynamics::{ErrorModel, Linearization, system_matrix};
 use crate::state::Correction;
 
 /// One IMU sample's navigation solution, as the filter receives it.
@@ -123,7 +123,7 @@ pub fn propagate_correction(
         return *c;
     }
     let f = system_matrix(model, &nav.linearization());
-    Correction::from_vector(&(transition(&f, tau) * c.to_vector()))
+    Correction::from_vector(&crate::blocks::expm_apply(&f, &c.to_vector(), tau))
 }
 
 /// The accumulated IMU compensation: the compensated output is (measured − b̂)/(1 + ŝ)

@@ -18,7 +18,9 @@
 //! Derivatives of the radii with latitude (relative size e² of terms that are already v/R) are
 //! neglected. Noise: φ is driven by the gyro white noise through −C_b^n and δv by the
 //! accelerometer's through C_b^n; both are isotropic, so G Q Gᵀ is diagonal: ARW² on φ, VRW² on
-//! δv, the Gauss–Markov densities 2σ²/τ (+ random walks) on the sensor states.
+//! δv, the Gauss–Markov densities 2σ²/τ (+ random walks) on the sensor states. A different
+//! ARW about Up ([`ImuNoise::vertical_angle_random_walk`]) keeps it diagonal in ENU (exact for
+//! a level body).
 //!
 //! Discretization ([`discretize`]): Φ of a sub-step h ≤ [`MAX_SUBSTEP`] by its Taylor series
 //! to fourth order. The couplings b_g → φ → δv → δr are a chain of three, so the third order
@@ -192,7 +194,11 @@ pub fn process_noise_density(noise: &ImuNoise, scale_factors: bool) -> StateVect
     );
     for i in 0..3 {
         q[VEL + i] = noise.velocity_random_walk.powi(2);
-        q[ATT + i] = noise.angle_random_walk.powi(2);
+        q[ATT + i] = if i == 2 {
+            noise.vertical_arw().powi(2)
+        } else {
+            noise.angle_random_walk.powi(2)
+        };
         q[GYRO_BIAS + i] = qg;
         q[ACCEL_BIAS + i] = qa;
         if scale_factors {

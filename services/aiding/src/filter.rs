@@ -5,17 +5,22 @@
 //! NIS = νᵀ S⁻¹ ν. If NIS exceeds the χ² quantile of dim z at the gate probability the
 //! measurement is rejected and nothing changes; otherwise K = P Hᵀ S⁻¹, δx̂ += K ν and
 //! P = (I − K H) P (I − K H)ᵀ + K R Kᵀ (Joseph form: symmetric and positive definite for any K,
-//! so rounding cannot make P indefinite), then P is symmetrized. Propagation:
-//! δx̂ = Φ δx̂, P = Φ P Φᵀ + Q_k, symmetrized ([`crate::dynamics::discretize`]).
+//! so rounding cannot make P indefinite), then P is symmetrized. The Joseph form is evaluated
+//! through the rank of H: A = (I − KH) P = P − K (P Hᵀ)ᵀ, then A (I − KH)ᵀ = A − (A Hᵀ) Kᵀ,
+//! four N × M × N products instead of two N³ ones (the same expression, associated
+//! differently); with the scale factors off only the 15 active states are touched.
+//! Propagation: δx̂ = Φ δx̂, P = Φ P Φᵀ + Q_k, symmetrized, in the blocks of F
+//! ([`crate::blocks`]; [`crate::dynamics::discretize`] is the dense reference).
 
 use nalgebra::{Cholesky, Const, SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
+use crate::blocks::{self, Transition};
 use crate::chi2::chi2_quantile;
 use crate::config::{ConfigError, FilterConfig};
 use crate::correction::NavPoint;
 use crate::dynamics::{
-    ErrorModel, Linearization, discretize, process_noise_density, symmetrize, system_matrix,
+    ErrorModel, Linearization, process_noise_density, symmetrize, system_matrix,
 };
 use crate::measurement::{self, Measurement, MeasurementKind, Observation};
 use crate::state::{
@@ -206,14 +211,17 @@ impl ErrorStateFilter {
 
     /// Propagates δx̂ and P over `dt` seconds linearized at `at`; returns the transition Φ
     /// (for quantities that propagate with the error, such as in-flight corrections).
-    pub fn propagate(&mut self, at: &Linearization, dt: f64) -> Covariance {
+    pub fn propagate(&mut self, at: &Linearization, dt: f64) -> Transition {
         let f = system_matrix(&self.model, at);
-        let (phi, qk) = discretize(&f, &self.qc, dt);
         let s = &mut self.state;
-        s.x = phi * s.x;
-        s.p = phi * s.p * phi.transpose() + qk;
-        symmetrize(&mut s.p);
-        phi
+        blocks::propagate(
+            &f,
+            &self.qc,
+            dt,
+            self.config.scale_factors,
+            &mut s.x,
+            &mut s.p,
+        )
     }
 
     /// Removes the estimate from the filter (δx̂ ← 0) and returns it: the feedback.
@@ -227,6 +235,18 @@ impl ErrorStateFilter {
     /// delayed correction its prediction missed).
     pub fn add_to_state(&mut self, dx: &StateVector) {
         self.state.x += dx;
+    }
+
+    /// Adds the variances `q` to the diagonal of P: a process-noise impulse, for a filter
+    /// whose measurements have been rejected so long that it no longer believes the truth
+    /// (the caller decides when: [`crate::drive::aiding`]). Entries ≤ 0 or not finite are
+    /// ignored.
+    pub fn add_variance(&mut self, q: &StateVector) {
+        for (i, v) in q.iter().enumerate() {
+            if v.is_finite() && *v > 0.0 {
+                self.state.p[(i, i)] += v;
+            }
+        }
     }
 
     /// GNSS position update (lever arm from the config).
@@ -341,15 +361,51 @@ impl ErrorStateFilter {
         // K = P Hᵀ S⁻¹ = (S⁻¹ H P)ᵀ.
         let k: SMatrix<f64, N, M> = chol.solve(&pht.transpose()).transpose();
         s.x += k * nu;
-        let ikh = Covariance::identity() - k * o.h;
-        let mut kr = k;
-        for (j, r) in o.r.iter().enumerate() {
-            kr.column_mut(j).scale_mut(r.sqrt());
+        if self.config.scale_factors {
+            joseph::<N, M>(&mut s.p, &k, &pht, &o.h, &o.r);
+        } else {
+            joseph_active::<M>(&mut s.p, &k, &pht, &o.h, &o.r);
         }
-        s.p = ikh * s.p * ikh.transpose() + kr * kr.transpose();
         symmetrize(&mut s.p);
         UpdateOutcome::Accepted { nis }
     }
+}
+
+/// Number of states active without the scale factors.
+const ACTIVE: usize = 15;
+
+/// P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ on the first `A` states (module docs): with
+/// pht = P Hᵀ, (I − K H) P = P − K phtᵀ, and X (I − K H)ᵀ = X − (X Hᵀ) Kᵀ.
+fn joseph<const A: usize, const M: usize>(
+    p: &mut Covariance,
+    k: &SMatrix<f64, N, M>,
+    pht: &SMatrix<f64, N, M>,
+    h: &SMatrix<f64, M, N>,
+    r: &SVector<f64, M>,
+) {
+    let k: SMatrix<f64, A, M> = k.fixed_view::<A, M>(0, 0).into_owned();
+    let pht: SMatrix<f64, A, M> = pht.fixed_view::<A, M>(0, 0).into_owned();
+    let h: SMatrix<f64, M, A> = h.fixed_view::<M, A>(0, 0).into_owned();
+    let pa: SMatrix<f64, A, A> = p.fixed_view::<A, A>(0, 0).into_owned();
+    let x = pa - k * pht.transpose();
+    let mut kr = k;
+    for (j, rj) in r.iter().enumerate() {
+        kr.column_mut(j).scale_mut(rj.sqrt());
+    }
+    let out = x - (x * h.transpose()) * k.transpose() + kr * kr.transpose();
+    p.fixed_view_mut::<A, A>(0, 0).copy_from(&out);
+}
+
+/// [`joseph`] on the 15 states active without the scale factors (their H, K rows and P rows
+/// are zero, and stay so).
+fn joseph_active<const M: usize>(
+    p: &mut Covariance,
+    k: &SMatrix<f64, N, M>,
+    pht: &SMatrix<f64, N, M>,
+    h: &SMatrix<f64, M, N>,
+    r: &SVector<f64, M>,
+) {
+    joseph::<ACTIVE, M>(p, k, pht, h, r);
 }
 
 #[cfg(test)]

@@ -45,6 +45,8 @@
 //! - [`noise`]: IMU noise figures ([`ImuNoise`]) with the simulator's grade presets;
 //! - [`config`]: [`FilterConfig`] and its validation;
 //! - [`dynamics`]: the system matrix F, its discretization (Φ, Q_k) and Van Loan's reference;
+//! - [`blocks`]: the propagation the filter runs, in the blocks of F (Φ to third order, Q_k by
+//!   Simpson, Φ P Φᵀ on the non-zero blocks; the 15-state path without scale factors);
 //! - [`filter`]: [`ErrorStateFilter`]: propagation, gated Joseph-form updates, counters;
 //! - [`measurement`]: the measurement models (GNSS position/velocity with lever arm, ZUPT, ZARU,
 //!   non-holonomic constraint, height);
@@ -53,12 +55,17 @@
 //! - [`aided`]: [`AidedFilter`], the driver a stage runs sample by sample, with the
 //!   in-flight-correction bookkeeping of a fixed feedback lag;
 //! - [`stationary`]: [`StationaryDetector`] and the course over ground;
-//! - [`chi2`]: χ² quantiles for the innovation gate.
+//! - [`chi2`]: χ² quantiles for the innovation gate;
+//! - [`drive`]: the whole aided run of a car (alignment from GNSS motion, the stages' halves,
+//!   delayed feedback, outages, scoring against RTK), offline in sample order: the reference
+//!   the multi-process stages reproduce, with the configuration tuned for the shared drive.
 
 pub mod aided;
+pub mod blocks;
 pub mod chi2;
 pub mod config;
 pub mod correction;
+pub mod drive;
 pub mod dynamics;
 pub mod filter;
 pub mod measurement;

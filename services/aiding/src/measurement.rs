@@ -7,7 +7,7 @@
 //! | GNSS velocity | v̂ + Ĉ (ω̂ × l_b) − v_GNSS | δv: I; φ: [(Ĉ(ω̂ × l_b))×]; b_g: −Ĉ[l_b×]; s_g: −Ĉ[l_b×] diag ω̂ |
 //! | ZUPT | v̂ | δv: I |
 //! | ZARU | ω̂ − Ĉᵀ ω_ie^n | b_g: I; s_g: diag ω̂; φ: Ĉᵀ [ω_ie^n ×] |
-//! | NHC | rows x, z of C_vb Ĉᵀ v̂ | δv: rows of C_vb Ĉᵀ; φ: rows of −C_vb Ĉᵀ [v̂×] |
+//! | NHC | rows x, z of C_vb (Ĉᵀ v̂ + ω̂ × l_c) | δv: rows of C_vb Ĉᵀ; φ: rows of −C_vb Ĉᵀ [v̂×]; b_g: rows of −C_vb [l_c×]; s_g: rows of −C_vb [l_c×] diag ω̂ |
 //! | height | ĥ − h_baro | δr_U: 1 |
 //!
 //! Derivations, with Ĉ = (I − [φ×]) C: (Ĉ − C) a = (C a) × φ for any body vector a;
@@ -270,17 +270,27 @@ pub fn zero_rate(nav: &NavPoint, fix: &ZeroRate, cfg: &FilterConfig) -> Observat
     o
 }
 
-/// Non-holonomic constraint (module table).
+/// Non-holonomic constraint at the point l_c = [`FilterConfig::nhc_lever_arm_b`] (module
+/// table): the vehicle-frame right and up velocity of that point, v_c = Ĉᵀ v̂ + ω̂ × l_c in
+/// body axes (the Earth rate neglected, as for the GNSS lever arm).
 pub fn non_holonomic(nav: &NavPoint, cfg: &FilterConfig) -> Observation<2> {
-    let m = cfg.mounting() * nav.c_bn().transpose();
-    let v_v = m * nav.v_enu;
+    let c_vb = cfg.mounting();
+    let m = c_vb * nav.c_bn().transpose();
+    let l = cfg.nhc_lever_arm();
+    let v_v = m * nav.v_enu + c_vb * nav.omega_b.cross(&l);
     let h_phi = -m * skew(&nav.v_enu);
+    let h_bg = -c_vb * skew(&l);
+    let h_sg = h_bg * Matrix3::from_diagonal(&nav.omega_b);
     let mut o = Observation::<2>::zeros();
     for (row, axis) in [0usize, 2].into_iter().enumerate() {
         o.z[row] = v_v[axis];
         for j in 0..3 {
             o.h[(row, VEL + j)] = m[(axis, j)];
             o.h[(row, ATT + j)] = h_phi[(axis, j)];
+            o.h[(row, GYRO_BIAS + j)] = h_bg[(axis, j)];
+            if cfg.scale_factors {
+                o.h[(row, GYRO_SCALE + j)] = h_sg[(axis, j)];
+            }
         }
         o.r[row] = cfg.nhc_sigma[row].powi(2);
     }
@@ -326,6 +336,7 @@ mod tests {
         let m = Euler::from_degrees(0.5, -1.0, 2.0).to_dcm().transpose();
         FilterConfig {
             lever_arm_b: [0.4, 1.3, 0.9],
+            nhc_lever_arm_b: [-0.2, -1.4, -1.1],
             scale_factors: true,
             c_vb: std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)])),
             ..Default::default()

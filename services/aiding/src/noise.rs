@@ -27,6 +27,12 @@ pub const DEG_PER_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
 pub struct ImuNoise {
     /// Angle random walk: gyro white-noise density [rad/√s].
     pub angle_random_walk: f64,
+    /// Angle random walk about Up [rad/√s] when it differs from the tilt axes' (the z gyro
+    /// of a land vehicle sees much less vibration than its horizontal ones); 0 (the default):
+    /// [`ImuNoise::angle_random_walk`]. The process noise is diagonal in ENU, so this is the
+    /// z gyro's for a level body (an approximation of the order of the tilt otherwise).
+    #[serde(default)]
+    pub vertical_angle_random_walk: f64,
     /// Velocity random walk: accelerometer white-noise density [(m/s)/√s].
     pub velocity_random_walk: f64,
     /// Gyro bias instability: Gauss–Markov steady-state σ [rad/s].
@@ -160,6 +166,7 @@ impl ImuNoise {
         let ug = 1e-6 * STANDARD_GRAVITY;
         ImuNoise {
             angle_random_walk: d.arw_deg_per_sqrt_h.to_radians() / 60.0,
+            vertical_angle_random_walk: 0.0,
             velocity_random_walk: d.vrw.to_si(),
             gyro_bias_instability: d.gyro_bias_instability_deg_per_h * DEG_PER_H,
             gyro_bias_correlation_time: d.gyro_correlation_time_s,
@@ -202,10 +209,23 @@ impl ImuNoise {
         gm + rw * rw
     }
 
+    /// The angle random walk about Up in effect [rad/√s].
+    pub fn vertical_arw(&self) -> f64 {
+        if self.vertical_angle_random_walk > 0.0 {
+            self.vertical_angle_random_walk
+        } else {
+            self.angle_random_walk
+        }
+    }
+
     /// Checks every figure is finite and ≥ 0 and the correlation times are > 0 (∞ allowed).
     pub fn validate(&self) -> Result<(), (&'static str, f64)> {
         let nonneg = [
             ("angle_random_walk", self.angle_random_walk),
+            (
+                "vertical_angle_random_walk",
+                self.vertical_angle_random_walk,
+            ),
             ("velocity_random_walk", self.velocity_random_walk),
             ("gyro_bias_instability", self.gyro_bias_instability),
             ("gyro_bias_random_walk", self.gyro_bias_random_walk),

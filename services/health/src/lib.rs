@@ -12,15 +12,17 @@
 //!   sample for longer than the timeout, wall clock, after the first one and before its end
 //!   of stream);
 //! - the heartbeats of every stage, per [`StageId`] slot: a stage seen once is stale when its
-//!   last heartbeat is older than the limit, unless it reported Finished; any stage's
+//!   last heartbeat is older than the limit, unless it reported Finished (or is a tool, which
+//!   comes and goes); any stage's
 //!   `dropped` counter above zero is a problem;
 //! - the end-to-end latency: as the navigation stage's heartbeat reports it (the driver's
 //!   publishing of an IMU sample to the navigation's taking of the attitude sample from it,
 //!   p50 and p99 over its last 1024 samples), or from solutions (receipt time −
 //!   `origin_mono_ns`) over the last [`LATENCY_WINDOW`], against a limit.
 //!
-//! Level: [`HEALTH_FAULT`] when the IMU stopped or a stage is stale, [`HEALTH_DEGRADED`] for
-//! any other problem, else [`HEALTH_OK`]. Gap, status and drop problems are counted since the
+//! Level: [`HEALTH_FAULT`] when the IMU stopped (a replay's or a simulation's: a live sensor's
+//! stopped stream is [`HEALTH_DEGRADED`], see [`HealthConfig::live`]) or a stage is stale,
+//! [`HEALTH_DEGRADED`] for any other problem, else [`HEALTH_OK`]. Gap, status and drop problems are counted since the
 //! start, so they stay raised once seen; latency follows the window.
 //!
 //! Nothing allocates per sample: the windows are fixed-size rings.
@@ -60,15 +62,19 @@ pub struct HealthConfig {
     pub stale_after_ns: u64,
     /// End-to-end latency (p99 over the window) above this is a problem; 0 disables the check.
     pub latency_limit_ns: u64,
+    /// The source is a live sensor: a stopped stream is degraded, not a fault (its device may
+    /// be away or paused; the driver waits for it and the run goes on).
+    pub live: bool,
 }
 
 impl Default for HealthConfig {
-    /// IMU timeout 1 s, stale after 1.5 s, latency limit 50 ms.
+    /// IMU timeout 1 s, stale after 1.5 s, latency limit 50 ms, not live.
     fn default() -> Self {
         HealthConfig {
             imu_timeout_ns: 1_000_000_000,
             stale_after_ns: 1_500_000_000,
             latency_limit_ns: 50_000_000,
+            live: false,
         }
     }
 }
@@ -304,14 +310,17 @@ impl HealthMonitor {
             problems |= PROBLEM_IMU_STOPPED;
         }
         let mut stages = [StageHealth::default(); HEALTH_STAGE_SLOTS];
-        for (out, slot) in stages.iter_mut().zip(&self.stages) {
+        for (i, (out, slot)) in stages.iter_mut().zip(&self.stages).enumerate() {
             *out = slot.health;
             if slot.health.seen == 0 {
                 continue;
             }
             let age = now_ns.saturating_sub(slot.last_beat_ns);
             out.heartbeat_age_ns = age;
-            let finished = slot.health.state == StageState::Finished as u32;
+            // A tool (`ins status`, `ins echo`, a test's watcher) comes and goes: one that
+            // quit is not a stage that died.
+            let finished =
+                slot.health.state == StageState::Finished as u32 || i == StageId::Tool as usize;
             // Silent, or beating while its main thread makes no progress (not back-pressure:
             // a stage waiting on a full subscriber is not unresponsive).
             let hung = slot.unresponsive_ns > self.config.stale_after_ns;
@@ -333,7 +342,12 @@ impl HealthMonitor {
         if self.config.latency_limit_ns > 0 && p99 > self.config.latency_limit_ns {
             problems |= PROBLEM_LATENCY;
         }
-        let level = if problems & (PROBLEM_IMU_STOPPED | PROBLEM_STAGE_STALE) != 0 {
+        // A live sensor's stream that stopped (its device away or paused) is waited for.
+        let fatal = match self.config.live {
+            false => PROBLEM_IMU_STOPPED | PROBLEM_STAGE_STALE,
+            true => PROBLEM_STAGE_STALE,
+        };
+        let level = if problems & fatal != 0 {
             HEALTH_FAULT
         } else if problems != 0 {
             HEALTH_DEGRADED
@@ -444,6 +458,7 @@ mod tests {
             imu_timeout_ns: 1000 * MS,
             stale_after_ns: 1500 * MS,
             latency_limit_ns: 10 * MS,
+            live: false,
         }
     }
 
@@ -496,6 +511,11 @@ mod tests {
         let s = m.status(100_000 * MS);
         assert_eq!(s.stages[slot(StageId::Driver)].stale, 0);
         assert_eq!(s.level, HEALTH_OK);
+        // Nor a tool that quit.
+        m.on_heartbeat(&beat(StageId::Tool, MS, StageState::Running), MS);
+        let s = m.status(100_000 * MS);
+        assert_eq!(s.stages[slot(StageId::Tool)].stale, 0);
+        assert_eq!(s.level, HEALTH_OK);
     }
 
     #[test]
@@ -517,6 +537,29 @@ mod tests {
         assert!(s.header.is_end_of_stream());
         assert_eq!(s.header.imu_seq, 1);
         assert_eq!(s.imu_samples, 1);
+    }
+
+    #[test]
+    fn a_live_stream_that_stops_is_degraded_and_recovers_when_samples_flow_again() {
+        let mut m = HealthMonitor::new(HealthConfig {
+            live: true,
+            ..config()
+        });
+        let mut driver = beat(StageId::Driver, 0, StageState::Running);
+        m.on_heartbeat(&driver, 0);
+        m.on_imu(&imu(0, 10 * MS as i64, 0), 200 * MS);
+        driver.header.publish_mono_ns = 1300 * MS;
+        m.on_heartbeat(&driver, 1300 * MS);
+        let s = m.status(1300 * MS);
+        assert_ne!(s.problems & PROBLEM_IMU_STOPPED, 0);
+        assert_eq!(s.level, HEALTH_DEGRADED);
+        // Samples again (no gap: the sensor paused): ok.
+        m.on_imu(&imu(1, 20 * MS as i64, 0), 1400 * MS);
+        let s = m.status(1400 * MS);
+        assert_eq!((s.level, s.problems), (HEALTH_OK, 0));
+        // A stale stage is still a fault.
+        let s = m.status(5000 * MS);
+        assert_eq!(s.level, HEALTH_FAULT);
     }
 
     #[test]

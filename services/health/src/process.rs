@@ -44,6 +44,10 @@ pub struct HealthCli {
     /// Longest wait for the raw IMU publisher [s].
     #[arg(long, default_value_t = 30.0)]
     pub connect_timeout_s: f64,
+    /// The source is a live sensor: a stopped IMU stream (its device away, or paused) is
+    /// degraded, not a fault; the run waits for it.
+    #[arg(long)]
+    pub live_source: bool,
 }
 
 impl HealthCli {
@@ -53,6 +57,7 @@ impl HealthCli {
             imu_timeout_ns: self.imu_timeout_ms.saturating_mul(1_000_000),
             stale_after_ns: self.stale_after_ms.saturating_mul(1_000_000),
             latency_limit_ns: (self.latency_limit_ms.max(0.0) * 1e6) as u64,
+            live: self.live_source,
         }
     }
 }

@@ -116,6 +116,14 @@ impl<R: BufRead> BaroReader<R> {
             Ok(v) => v,
             Err(e) => return Some(Err(e)),
         };
+        if t.is_nan() || t.abs() >= crate::replay::MAX_TIME_S {
+            // Saturated nanoseconds would give every later sample the same time.
+            return Some(Err(ReplayError::Malformed {
+                file: file.to_string(),
+                line,
+                problem: format!("t = {t} s is beyond ±292 years (the nanosecond time base)"),
+            }));
+        }
         if let Some(previous) = self.previous_t
             && t <= previous
         {

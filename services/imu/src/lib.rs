@@ -2,8 +2,9 @@
 //!
 //! - [`record`]: the [`ImuRecord`] every IMU source yields (increments Δθ, Δv in body RFU), its
 //!   [`status`] bits, and [`ImuCsvWriter`] for the project CSV.
-//! - [`replay`]: streaming readers of recorded files (project CSV, PSINS `.imu`, KF-GINS text)
-//!   with a stop or skip-and-count [`ErrorPolicy`] and a [`ReplayReport`].
+//! - [`replay`]: streaming readers of recorded files (project CSV, PSINS `.imu`, KF-GINS text,
+//!   and a described CSV of another logger's columns, units and mounting through a
+//!   [`CsvDescription`]) with a stop or skip-and-count [`ErrorPolicy`] and a [`ReplayReport`].
 //! - [`error`]: [`ReplayError`] with `file:line: problem` messages and exit statuses.
 //! - [`baro`]: the height aiding CSV reader.
 //! - [`xsens`]: live input from an Xsens MTi (MTData2 frames: framing, resynchronization,
@@ -38,4 +39,4 @@ pub mod xsens;
 
 pub use error::{ErrorKind, ErrorPolicy, ReplayError, ReplayReport};
 pub use record::{ImuCsvWriter, ImuRecord, status};
-pub use replay::{Format, PsinsHeader, RangeLimits, Replay, ReplayConfig};
+pub use replay::{CsvDescription, Format, PsinsHeader, RangeLimits, Replay, ReplayConfig};

@@ -337,6 +337,98 @@ fn a_resumed_decoder_counts_what_it_missed_from_the_sensor_counter() {
     assert_eq!(second.counters().frames, 30);
 }
 
+/// A frame with only DeltaQ and DeltaV (no counter, no clock).
+fn bare_frame(dv: f64) -> Vec<u8> {
+    let timed = timed_frame(0, dv);
+    // Without the clock packet (7 bytes after the header).
+    frame_of(0x36, &timed[4 + 7..timed.len() - 1])
+}
+
+#[test]
+fn after_an_interruption_the_counter_says_what_was_missed_and_its_wraps_come_from_the_time() {
+    let ms = 1_000_000u64;
+    let recs = records(40);
+    let mut enc = Encoder::new(Format::Float64, Mount::default(), RATE);
+    let frames: Vec<Vec<u8>> = recs.iter().map(|r| enc.frame(r)).collect();
+    let mut dec = Decoder::new(config());
+    assert_eq!(decode_all(&mut dec, &frames[..20].concat()).len(), 20);
+    // Away for 10 samples' time (the host's clock only roughly agrees): the counter decides.
+    dec.interrupted(27 * ms);
+    let out = decode_all(&mut dec, &frames[30..].concat());
+    assert_eq!((out[0].seq, out[0].status), (30, status::GAP_BEFORE));
+    assert_eq!(out[0].t_ns, 31 * 2_500_000);
+    assert_eq!(dec.counters().gaps, 10);
+    // Away for 3 min at 400 Hz: the u16 counter turned once (72 001 steps, 6 465 by the
+    // counter alone); the clock, u32 at 10 kHz, did not wrap.
+    let gap = 72_000u64;
+    let mut enc = Encoder::new(Format::Float64, Mount::default(), RATE);
+    let mut dec = Decoder::new(config());
+    let first: Vec<u8> = recs[..10].iter().flat_map(|r| enc.frame(r)).collect();
+    assert_eq!(decode_all(&mut dec, &first).len(), 10);
+    dec.interrupted((gap + 1) * 2_500_000 + 40 * ms);
+    let later = ImuRecord {
+        seq: 10 + gap,
+        ..recs[10]
+    };
+    let out = decode_all(&mut dec, &enc.frame(&later));
+    assert_eq!(out[0].seq, 10 + gap);
+    assert_eq!(out[0].t_ns, (11 + gap as i64) * 2_500_000);
+    assert_eq!(dec.counters().gaps, gap);
+}
+
+#[test]
+fn after_an_interruption_without_a_counter_the_time_elapsed_says_what_was_missed() {
+    let ms = 1_000_000u64;
+    // Neither counter nor clock: 100 Hz, away for 2 s (199 samples missing).
+    let mut dec = Decoder::new(DecoderConfig {
+        rate_hz: Some(100.0),
+        mount: Mount::default(),
+    });
+    let first: Vec<u8> = (0..3).flat_map(|_| bare_frame(0.1)).collect();
+    assert_eq!(decode_all(&mut dec, &first).len(), 3);
+    dec.interrupted(2_000 * ms + 3 * ms);
+    let out = decode_all(&mut dec, &[bare_frame(0.1), bare_frame(0.1)].concat());
+    let seqs: Vec<u64> = out.iter().map(|r| r.seq).collect();
+    assert_eq!(seqs, [202, 203]);
+    assert_eq!((out[0].status, out[1].status), (status::GAP_BEFORE, 0));
+    assert_eq!(out[0].t_ns, 203 * 10_000_000);
+    assert_eq!(dec.counters().gaps, 199);
+    // The clock without a counter: the clock decides.
+    let mut dec = Decoder::new(DecoderConfig {
+        rate_hz: Some(100.0),
+        mount: Mount::default(),
+    });
+    let ticks = [5_000u32, 5_100, 5_200, 25_200];
+    assert_eq!(
+        decode_all(
+            &mut dec,
+            &[
+                timed_frame(ticks[0], 0.1),
+                timed_frame(ticks[1], 0.1),
+                timed_frame(ticks[2], 0.1)
+            ]
+            .concat()
+        )
+        .len(),
+        3
+    );
+    dec.interrupted(1_700 * ms);
+    let out = decode_all(&mut dec, &timed_frame(ticks[3], 0.1));
+    assert_eq!(out[0].seq, 202);
+    assert_eq!(dec.counters().gaps, 199);
+    // A device that restarted: its clock went backwards; the time elapsed decides, and the
+    // new clock is followed from there.
+    dec.interrupted(1_000 * ms);
+    let out = decode_all(
+        &mut dec,
+        &[timed_frame(100, 0.1), timed_frame(200, 0.1)].concat(),
+    );
+    let seqs: Vec<u64> = out.iter().map(|r| r.seq).collect();
+    assert_eq!(seqs, [302, 303]);
+    assert_eq!(out[1].t_ns - out[0].t_ns, 10_000_000);
+    assert_eq!(dec.counters().gaps, 199 + 99);
+}
+
 /// The frames of `recs` and the records a clean decoding gives.
 fn clean(recs: &[ImuRecord], format: Format) -> (Vec<Vec<u8>>, Vec<ImuRecord>) {
     let mut enc = Encoder::new(format, Mount::default(), RATE);

@@ -11,8 +11,9 @@
 //!   solution, the alignment and the health (plots).
 //!
 //! Its modules: [`channels`] (topics, encodings, the raw channels' layout), [`derived`] (the
-//! JSON messages and schemas), [`writer`] ([`Recorder`] and the [`RecordingSink`] thread) and
-//! [`reader`] ([`RecordingInfo`], the layout check, [`RawReader`]).
+//! JSON messages and schemas), [`writer`] ([`Recorder`] and the [`RecordingSink`] thread),
+//! [`queue`] (the sink's queue, bounded in bytes) and [`reader`] ([`RecordingInfo`], the layout
+//! check, [`RawReader`]).
 //!
 //! Writing and reading back, without shared memory:
 //!
@@ -39,11 +40,13 @@
 
 pub mod channels;
 pub mod derived;
+pub mod queue;
 pub mod reader;
 pub mod writer;
 
 use std::collections::BTreeMap;
 
+pub use queue::{DEFAULT_QUEUE_BYTES, EntrySender, Overflow, QueueLimit};
 pub use reader::{
     ChannelInfo, LayoutMismatch, RawReader, RecordingError, RecordingInfo, count_messages,
 };

@@ -11,10 +11,91 @@ use std::path::{Path, PathBuf};
 
 use ins_messages::Topic;
 use ins_messages::layout::from_bytes;
-use mcap::records::Record;
-use mcap::sans_io::{LinearReadEvent, LinearReader};
+use mcap::records::{Record, op};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use crate::channels::{self as ch, RawChannel, fingerprint_text};
+
+/// The longest record read, in bytes (a record, or one record inside a chunk, is held whole):
+/// a longer length field is taken for damage. Without it a length field claiming 2^60 bytes
+/// made the reader allocate that much and abort. `ins` writes records of a few kilobytes (the
+/// run's metadata, a payload) and chunks of about 1 MiB, which are not held whole.
+pub const MAX_RECORD_BYTES: usize = 16 << 20;
+
+fn reader_options() -> LinearReaderOptions {
+    LinearReaderOptions::default().with_record_length_limit(MAX_RECORD_BYTES)
+}
+
+/// A field of a record up to its last string, for [`strings_fit`].
+#[derive(Clone, Copy)]
+enum Field {
+    /// Fixed-size fields of this many bytes.
+    Fixed(usize),
+    /// A string: u32 length, bytes.
+    Str,
+    /// A map of strings: u32 length in bytes, then key and value strings.
+    StrMap,
+    /// A u32 length in bytes and that many bytes (a map of integers).
+    Block,
+}
+
+/// Whether no string of a record claims more bytes than the record has left. The MCAP parser
+/// reserves a string's claimed length (up to 4 GiB) before reading it, so a damaged length in
+/// a record of a few bytes would allocate that much; such a record is taken for damage before
+/// it is parsed. Records without strings, and what follows the last string, need no check:
+/// their parser reads within the record. A record too short for a length prefix is left to the
+/// parser, which refuses it.
+fn strings_fit(opcode: u8, data: &[u8]) -> bool {
+    use Field::{Block, Fixed, Str, StrMap};
+    let layout: &[Field] = match opcode {
+        op::HEADER => &[Str, Str],
+        op::SCHEMA => &[Fixed(2), Str, Str],
+        op::CHANNEL => &[Fixed(4), Str, Str, StrMap],
+        op::CHUNK_INDEX => &[Fixed(32), Block, Fixed(8), Str],
+        op::ATTACHMENT => &[Fixed(16), Str, Str],
+        op::ATTACHMENT_INDEX => &[Fixed(40), Str, Str],
+        op::METADATA => &[Str, StrMap],
+        op::METADATA_INDEX => &[Fixed(16), Str],
+        _ => &[],
+    };
+    // The end of the u32-prefixed field at `at`; `None` if it runs past the record.
+    let skip = |at: usize| -> Option<usize> {
+        let Some(prefix) = data.get(at..at + 4) else {
+            return Some(data.len());
+        };
+        let len = u32::from_le_bytes(prefix.try_into().expect("4 bytes")) as usize;
+        (len <= data.len() - at - 4).then_some(at + 4 + len)
+    };
+    let fits = || -> Option<()> {
+        let mut at = 0;
+        for field in layout {
+            at = match field {
+                Fixed(n) => at + n,
+                Str | Block => skip(at)?,
+                StrMap => {
+                    let end = skip(at)?;
+                    let mut p = at + 4;
+                    while p < end {
+                        p = skip(skip(p)?)?;
+                    }
+                    end
+                }
+            };
+        }
+        Some(())
+    };
+    fits().is_some()
+}
+
+/// A record of `data` parsed, after [`strings_fit`]; the reason it cannot be.
+fn parse_checked(opcode: u8, data: &[u8]) -> Result<Record<'_>, String> {
+    if !strings_fit(opcode, data) {
+        return Err(format!(
+            "a string of a record (opcode {opcode:#04x}) is longer than the record"
+        ));
+    }
+    mcap::parse_record(opcode, data).map_err(|e| e.to_string())
+}
 
 /// Why a recording cannot be read or replayed.
 #[derive(Debug, thiserror::Error)]
@@ -25,6 +106,17 @@ pub enum RecordingError {
         /// The file.
         file: String,
         /// What failed.
+        reason: String,
+    },
+    /// A finished file whose content is not valid MCAP (a file whose run was killed ends
+    /// quietly at its last complete chunk instead).
+    #[error("recording {file}: damaged, cannot be read past byte {at}: {reason}")]
+    Damaged {
+        /// The file.
+        file: String,
+        /// Bytes of the file read when the damage was found (it is in the record ending there).
+        at: u64,
+        /// What is wrong, as the MCAP library says.
         reason: String,
     },
     /// The file holds no run metadata (not a recording of `ins`).
@@ -145,9 +237,15 @@ fn walk_records(path: &Path, mut f: impl FnMut(Record<'_>) -> bool) -> Result<()
         reason: e.to_string(),
     })?;
     let mut source = BufReader::new(open);
-    let mut reader = LinearReader::new();
+    let mut reader = LinearReader::new_with_options(reader_options());
     let read_err = |reason: String| RecordingError::Read {
         file: file.clone(),
+        reason,
+    };
+    let mut at = 0u64;
+    let damaged = |at: u64, reason: String| RecordingError::Damaged {
+        file: file.clone(),
+        at,
         reason,
     };
     while let Some(event) = reader.next_event() {
@@ -161,21 +259,20 @@ fn walk_records(path: &Path, mut f: impl FnMut(Record<'_>) -> bool) -> Result<()
                     }
                 };
                 reader.notify_read(n);
+                at += n as u64;
             }
-            Ok(LinearReadEvent::Record { data, opcode }) => {
-                match mcap::parse_record(opcode, data) {
-                    Ok(record) => {
-                        if !f(record) {
-                            return Ok(());
-                        }
+            Ok(LinearReadEvent::Record { data, opcode }) => match parse_checked(opcode, data) {
+                Ok(record) => {
+                    if !f(record) {
+                        return Ok(());
                     }
-                    Err(_) if !finished => return Ok(()),
-                    Err(e) => return Err(read_err(e.to_string())),
                 }
-            }
+                Err(_) if !finished => return Ok(()),
+                Err(reason) => return Err(damaged(at, reason)),
+            },
             Err(mcap::McapError::UnexpectedEof) => return Ok(()),
             Err(_) if !finished => return Ok(()),
-            Err(e) => return Err(read_err(e.to_string())),
+            Err(e) => return Err(damaged(at, e.to_string())),
         }
     }
     Ok(())
@@ -333,14 +430,22 @@ pub fn is_finished(path: &Path) -> std::io::Result<bool> {
 
 /// The payloads of one raw channel in file order. A file whose run was killed (not finished)
 /// ends after its last complete chunk: whatever follows it (a chunk cut short, its length
-/// never written) ends the reading, and [`RawReader::truncated`] says so.
+/// never written) ends the reading, and [`RawReader::truncated`] says so. Only the channel and
+/// message records are parsed (with [`strings_fit`] first), so nothing else in the file can make
+/// it allocate more than a record.
 pub struct RawReader<T: Topic> {
-    messages: mcap::io::MessageReader<BufReader<File>>,
+    source: BufReader<File>,
+    reader: LinearReader,
+    /// Bytes of the file read so far (for the position of damage).
+    at: u64,
+    /// The ids of the channels of `topic`.
+    channels: Vec<u16>,
     topic: String,
     file: String,
     index: u64,
     finished: bool,
     truncated: bool,
+    done: bool,
     _payload: PhantomData<T>,
 }
 
@@ -358,12 +463,16 @@ impl<T: Topic> RawReader<T> {
             reason: e.to_string(),
         })?;
         Ok(RawReader {
-            messages: mcap::io::MessageReader::new(BufReader::new(f)),
+            source: BufReader::new(f),
+            reader: LinearReader::new_with_options(reader_options()),
+            at: 0,
+            channels: Vec::new(),
             topic: T::SPEC.service_name(),
             file,
             index: 0,
             finished,
             truncated: false,
+            done: false,
             _payload: PhantomData,
         })
     }
@@ -378,44 +487,95 @@ impl<T: Topic> RawReader<T> {
     pub fn read_count(&self) -> u64 {
         self.index
     }
+
+    /// The reading ends here: quietly in a file whose run was killed, else with an error.
+    fn end(&mut self, error: RecordingError) -> Option<Result<T::Payload, RecordingError>> {
+        self.done = true;
+        if self.finished {
+            Some(Err(error))
+        } else {
+            self.truncated = true;
+            None
+        }
+    }
 }
 
 impl<T: Topic> Iterator for RawReader<T> {
     type Item = Result<T::Payload, RecordingError>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        loop {
-            let m = match self.messages.next()? {
-                Ok(m) => m,
-                Err(mcap::McapError::UnexpectedEof) => {
-                    self.truncated = true;
-                    return None;
+        while !self.done {
+            let Some(event) = self.reader.next_event() else {
+                self.done = true;
+                return None;
+            };
+            let damaged = |at, reason| RecordingError::Damaged {
+                file: self.file.clone(),
+                at,
+                reason,
+            };
+            let record = match event {
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    let n = loop {
+                        match self.source.read(self.reader.insert(need)) {
+                            Ok(n) => break n,
+                            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                            Err(e) => {
+                                self.done = true;
+                                return Some(Err(RecordingError::Read {
+                                    file: self.file.clone(),
+                                    reason: e.to_string(),
+                                }));
+                            }
+                        }
+                    };
+                    self.reader.notify_read(n);
+                    self.at += n as u64;
+                    continue;
                 }
-                Err(_) if !self.finished => {
+                Ok(LinearReadEvent::Record { opcode, data }) => match opcode {
+                    op::CHANNEL | op::MESSAGE => parse_checked(opcode, data),
+                    _ => continue,
+                },
+                Err(mcap::McapError::UnexpectedEof) => {
+                    self.done = true;
                     self.truncated = true;
                     return None;
                 }
                 Err(e) => {
-                    return Some(Err(RecordingError::Read {
-                        file: self.file.clone(),
-                        reason: e.to_string(),
-                    }));
+                    let error = damaged(self.at, e.to_string());
+                    return self.end(error);
                 }
             };
-            if m.channel.topic != self.topic {
-                continue;
-            }
-            let index = self.index;
-            self.index += 1;
-            return Some(from_bytes::<T::Payload>(&m.data).ok_or_else(|| {
-                RecordingError::BadMessage {
-                    file: self.file.clone(),
-                    topic: self.topic.clone(),
-                    index,
-                    len: m.data.len(),
-                    size: size_of::<T::Payload>(),
+            match record {
+                Ok(Record::Channel(c)) => {
+                    if c.topic == self.topic && !self.channels.contains(&c.id) {
+                        self.channels.push(c.id);
+                    }
                 }
-            }));
+                Ok(Record::Message { header, data }) => {
+                    if !self.channels.contains(&header.channel_id) {
+                        continue;
+                    }
+                    let index = self.index;
+                    self.index += 1;
+                    return Some(from_bytes::<T::Payload>(&data).ok_or_else(|| {
+                        RecordingError::BadMessage {
+                            file: self.file.clone(),
+                            topic: self.topic.clone(),
+                            index,
+                            len: data.len(),
+                            size: size_of::<T::Payload>(),
+                        }
+                    }));
+                }
+                Ok(_) => {}
+                Err(reason) => {
+                    let error = damaged(self.at, reason);
+                    return self.end(error);
+                }
+            }
         }
+        None
     }
 }

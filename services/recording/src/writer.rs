@@ -1,13 +1,13 @@
 //! Writing a recording: [`Recorder`] (the MCAP file: zstd chunks, a chunk finished and the file
 //! flushed about every second, so a killed run leaves a file readable up to then), and
 //! [`RecordingSink`], a thread that owns a `Recorder` and takes [`Entry`]s from any number of
-//! senders without ever blocking them.
+//! senders through a queue bounded in bytes ([`crate::queue`]).
 
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
+use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -16,6 +16,7 @@ use serde_json::Value;
 
 use crate::channels::{self as ch, RawChannel};
 use crate::derived;
+use crate::queue::{EntrySender, Next, Overflow, Queue, QueueLimit};
 
 /// How often the file is made readable up to the newest message.
 pub const FLUSH_EVERY: Duration = Duration::from_secs(1);
@@ -23,8 +24,8 @@ pub const FLUSH_EVERY: Duration = Duration::from_secs(1);
 /// Why a recording cannot be written.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
-    /// Creating or writing the file failed.
-    #[error("recording {file}: {what}: {source}")]
+    /// Creating or writing the file failed (with the operating system's error, if any).
+    #[error("recording {file}: {what}: {}", mcap_detail(.source))]
     Mcap {
         /// The file.
         file: String,
@@ -59,6 +60,15 @@ pub enum RecordError {
     },
 }
 
+/// The MCAP library's error with the operating system's error it wraps (its own text does not
+/// name it: "I/O error from writing").
+fn mcap_detail(e: &mcap::McapError) -> String {
+    match e {
+        mcap::McapError::Io(io) => format!("{io}"),
+        other => other.to_string(),
+    }
+}
+
 /// What a recording holds once finished.
 #[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
 pub struct RecordingStats {
@@ -73,6 +83,15 @@ pub struct RecordingStats {
     pub bytes: u64,
     /// Times the file was flushed (chunk finished) before the end.
     pub flushes: u64,
+    /// Messages dropped at the queue's bound ([`Overflow::Drop`]), per topic (a recording
+    /// with any raw input dropped cannot replay the run exactly).
+    pub dropped: BTreeMap<String, u64>,
+    /// The most bytes the queue held at once.
+    pub queue_bytes_max: u64,
+    /// The queue's bound [bytes] (0: written directly, without a queue).
+    pub queue_bytes_limit: u64,
+    /// What the queue did at its bound.
+    pub overflow: Overflow,
 }
 
 struct ChannelState {
@@ -356,63 +375,120 @@ pub enum Entry {
     Health(Box<HealthStatus>),
 }
 
-/// A thread that writes a [`Recorder`] from a queue without bound: a sender never waits.
+/// A thread that writes a [`Recorder`] from a queue bounded in bytes ([`QueueLimit`]): past
+/// the bound a sender waits for room or its entry is dropped and counted.
 pub struct RecordingSink {
-    tx: Sender<Entry>,
+    tx: Option<EntrySender>,
+    queue: Arc<Queue>,
     thread: JoinHandle<Result<RecordingStats, RecordError>>,
     file: String,
 }
 
-impl RecordingSink {
-    /// Starts the thread.
-    pub fn spawn(recorder: Recorder) -> Result<RecordingSink, RecordError> {
-        let (tx, rx) = channel();
-        let file = recorder.path.display().to_string();
-        let thread = std::thread::Builder::new()
-            .name("recording".into())
-            .spawn(move || write_loop(recorder, &rx))
-            .map_err(|_| RecordError::Thread { file: file.clone() })?;
-        Ok(RecordingSink { tx, thread, file })
-    }
+/// Marks the queue closed when the writing thread ends, also by a panic: no sender waits on a
+/// thread that is gone.
+struct CloseOnDrop(Arc<Queue>);
 
-    /// A sender for another thread.
-    pub fn sender(&self) -> Sender<Entry> {
-        self.tx.clone()
-    }
-
-    /// Waits until every sender is dropped and everything is written, then finishes the file.
-    pub fn finish(self) -> Result<RecordingStats, RecordError> {
-        drop(self.tx);
-        self.thread
-            .join()
-            .unwrap_or(Err(RecordError::Thread { file: self.file }))
+impl Drop for CloseOnDrop {
+    fn drop(&mut self) {
+        self.0.close();
     }
 }
 
-fn write_loop(mut rec: Recorder, rx: &Receiver<Entry>) -> Result<RecordingStats, RecordError> {
+impl RecordingSink {
+    /// Starts the thread with the default bound ([`QueueLimit::default`]).
+    pub fn spawn(recorder: Recorder) -> Result<RecordingSink, RecordError> {
+        Self::spawn_with(recorder, QueueLimit::default())
+    }
+
+    /// Starts the thread with a queue of `limit`.
+    pub fn spawn_with(recorder: Recorder, limit: QueueLimit) -> Result<RecordingSink, RecordError> {
+        let queue = Queue::new(limit);
+        let file = recorder.path.display().to_string();
+        let q = queue.clone();
+        let thread = std::thread::Builder::new()
+            .name("recording".into())
+            .spawn(move || {
+                let _close = CloseOnDrop(q.clone());
+                write_loop(recorder, &q)
+            })
+            .map_err(|_| RecordError::Thread { file: file.clone() })?;
+        Ok(RecordingSink {
+            tx: Some(EntrySender::new(queue.clone())),
+            queue,
+            thread,
+            file,
+        })
+    }
+
+    /// A sender for another thread.
+    pub fn sender(&self) -> EntrySender {
+        match &self.tx {
+            Some(tx) => tx.clone(),
+            None => EntrySender::new(self.queue.clone()),
+        }
+    }
+
+    /// Why the recording stopped writing (a full disk, a write error), if it did.
+    pub fn failure(&self) -> Option<String> {
+        self.queue.failure()
+    }
+
+    /// No sender waits for room any more (a run that failed ends without waiting for the
+    /// disk): a full queue drops and counts; what is queued is still written.
+    pub fn abandon(&self) {
+        self.queue.abandon();
+    }
+
+    /// Waits until every sender is dropped and everything is written, then finishes the file.
+    pub fn finish(mut self) -> Result<RecordingStats, RecordError> {
+        drop(self.tx.take());
+        let result = self
+            .thread
+            .join()
+            .unwrap_or(Err(RecordError::Thread { file: self.file }));
+        let counts = self.queue.counts();
+        result.map(|mut stats| {
+            for (topic, n) in counts.missed {
+                *stats.missed.entry(topic).or_default() += n;
+            }
+            stats.dropped = counts.dropped;
+            stats.queue_bytes_max = counts.bytes_max;
+            let limit = self.queue.limit();
+            stats.queue_bytes_limit = limit.bytes;
+            stats.overflow = limit.overflow;
+            stats
+        })
+    }
+}
+
+fn write_loop(mut rec: Recorder, queue: &Queue) -> Result<RecordingStats, RecordError> {
     let mut failed: Option<RecordError> = None;
+    let fail = |e: RecordError, failed: &mut Option<RecordError>| {
+        tracing::error!("{e}; the recording stops here");
+        queue.fail(e.to_string());
+        *failed = Some(e);
+    };
     loop {
-        match rx.recv_timeout(Duration::from_millis(200)) {
-            Ok(entry) => {
+        match queue.next(Duration::from_millis(200)) {
+            Next::Entry(entry) => {
+                // After a failure the entries are still taken, so that no sender waits.
                 if failed.is_none()
                     && let Err(e) = rec.write_entry(&entry)
                 {
-                    tracing::error!("{e}; the recording stops here");
-                    failed = Some(e);
+                    fail(e, &mut failed);
                 }
             }
-            Err(RecvTimeoutError::Timeout) => {}
-            Err(RecvTimeoutError::Disconnected) => break,
+            Next::Idle => {}
+            Next::Done => break,
         }
         if failed.is_none()
             && let Err(e) = rec.flush_if_due()
         {
-            tracing::error!("{e}; the recording stops here");
-            failed = Some(e);
+            fail(e, &mut failed);
         }
     }
     match failed {
         Some(e) => Err(e),
-        None => rec.finish(),
+        None => rec.finish().inspect_err(|e| queue.fail(e.to_string())),
     }
 }

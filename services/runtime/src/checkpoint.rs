@@ -19,8 +19,21 @@ use crate::error::CheckpointError;
 use crate::liveness::Shared;
 use crate::ports::InputPosition;
 
-fn config() -> bincode::config::Configuration {
-    bincode::config::standard()
+/// The most bytes one decoding may claim ([`decode`], [`from_bytes`]): bincode allocates a
+/// string or byte vector at the length its prefix claims before reading it, so a corrupted
+/// length (in a file with a valid checksum) would otherwise allocate up to 2^64 bytes and abort
+/// the process. A thousand checkpoint payloads ([`ins_messages::CHECKPOINT_BYTES`]): far more
+/// than any checkpoint or supervisor state decodes to. The limit does not change the encoding.
+pub const DECODE_LIMIT: usize = 16 << 20;
+
+type Config = bincode::config::Configuration<
+    bincode::config::LittleEndian,
+    bincode::config::Varint,
+    bincode::config::Limit<DECODE_LIMIT>,
+>;
+
+fn config() -> Config {
+    bincode::config::standard().with_limit::<DECODE_LIMIT>()
 }
 
 /// The counters a checkpoint carries.

@@ -44,6 +44,9 @@ pub struct Commander<'a> {
     out: &'a Output<ModeCommandTopic>,
     site_deg: (f64, f64, f64),
     last_id: u64,
+    /// The new commands since the last [`Commander::take_issued`] (the recording's: the
+    /// supervisor never waits on a consumer, so a recorder could miss them on the wire).
+    issued: Vec<ModeCommand>,
 }
 
 impl<'a> Commander<'a> {
@@ -53,6 +56,7 @@ impl<'a> Commander<'a> {
             out,
             site_deg,
             last_id: 0,
+            issued: Vec::new(),
         }
     }
 
@@ -67,7 +71,14 @@ impl<'a> Commander<'a> {
         self.last_id += 1;
         let cmd = mode_command(self.last_id, mode, from_seq, self.site_deg, initial);
         self.republish(&cmd);
+        self.issued.push(cmd);
         cmd
+    }
+
+    /// The new commands (each once, in order) since the last call; the event loop takes them
+    /// on every wake-up, so they are a few at most.
+    pub fn take_issued(&mut self) -> Vec<ModeCommand> {
+        std::mem::take(&mut self.issued)
     }
 
     /// Publishes a command again, unchanged (for a restarted stage that needs it).

@@ -329,7 +329,9 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<Value, RunFailure> {
     }
     print_summary(&summary);
     if let Some(e) = keeper.write_error {
-        return Err(RunFailure::Fault(format!("cannot write the outputs: {e}")));
+        return Err(RunFailure::Output(format!(
+            "{e}; run it again once there is space (an --in-process run keeps no state to resume)"
+        )));
     }
     if let Some(f) = keeper.fault {
         return Err(RunFailure::Fault(f));

@@ -145,8 +145,8 @@ pub struct RawModePlan {
     /// What to do when a phase reaches `max_s` without converging: `"continue"` (go on, flag
     /// it) or `"fault"`.
     pub on_timeout: String,
-    /// A solution is a fault when the health stage reports the IMU stream stopped for this
-    /// long [ms].
+    /// The health stage reports the IMU stream stopped (said, and waited for) after this
+    /// long [ms]; a live sensor's that stops this long has paused (degraded): the run waits.
     pub imu_stopped_ms: u64,
 }
 
@@ -237,6 +237,13 @@ pub struct RawOutput {
     pub dir: Option<PathBuf>,
     /// Record the run to this MCAP file (`ins run --record`; replay it with `ins replay`).
     pub record: Option<PathBuf>,
+    /// Bound of the recorder's queue [bytes] (default 67108864, 64 MiB; at least 1). Example:
+    /// `record_queue_bytes = 16777216`.
+    pub record_queue_bytes: Option<u64>,
+    /// At the queue's bound: `"hold"` (default; the recorder waits for the disk and holds the
+    /// lossless driver back: nothing is lost) or `"drop"` (drop and count: the run is never
+    /// held, but a recording that dropped cannot replay the run exactly, exit status 3).
+    pub record_overflow: Option<String>,
 }
 
 /// Restart policy of a stage.
@@ -363,6 +370,8 @@ pub struct LaunchPlan {
     pub output_dir: Option<PathBuf>,
     /// MCAP file to record the run to.
     pub record: Option<PathBuf>,
+    /// The recorder's queue: its bound and what happens at it.
+    pub record_queue: ins_recording::QueueLimit,
 }
 
 /// Reads a launch file (or the built-in default with `path = None`), applies `--set`
@@ -401,8 +410,20 @@ pub fn load_text(
     base: &Path,
     overrides: &[String],
 ) -> Result<LaunchPlan, ConfigError> {
-    let text = apply_overrides(text, origin, overrides)?;
-    let raw: RawLaunch = parse_toml(&text, origin)?;
+    let rewritten = apply_overrides(text, origin, overrides)?;
+    let raw: RawLaunch = parse_toml(&rewritten, origin).map_err(|e| {
+        if overrides.is_empty() {
+            return e;
+        }
+        // With overrides the text parsed is rewritten (`toml::to_string` orders it anew), so
+        // its line numbers are not the file's: the line is the file's own when the file alone
+        // has the same problem, else there is none (the key still names the place).
+        let line = parse_toml::<RawLaunch>(text, origin)
+            .err()
+            .filter(|alone| alone.key == e.key && alone.reason == e.reason)
+            .and_then(|alone| alone.line);
+        ConfigError { line, ..e }
+    })?;
     validate(raw, origin, base)
 }
 
@@ -487,6 +508,7 @@ fn validate(raw: RawLaunch, origin: &str, base: &Path) -> Result<LaunchPlan, Con
     let (speed, baro) = validate_pace_and_aiding(&raw.source, origin, base)?;
     let mode_plan = validate_mode_plan(&raw.mode_plan, origin)?;
     let stages = validate_stages(&raw.stages, origin, base)?;
+    let record_queue = validate_record_queue(&raw.output, origin)?;
     Ok(LaunchPlan {
         origin: origin.to_string(),
         runtime,
@@ -498,7 +520,36 @@ fn validate(raw: RawLaunch, origin: &str, base: &Path) -> Result<LaunchPlan, Con
         stages,
         output_dir: raw.output.dir.map(|d| resolve(&d)),
         record: raw.output.record.map(|d| resolve(&d)),
+        record_queue,
     })
+}
+
+/// `output.record_queue_bytes` and `output.record_overflow`.
+fn validate_record_queue(
+    o: &RawOutput,
+    origin: &str,
+) -> Result<ins_recording::QueueLimit, ConfigError> {
+    use ins_recording::{DEFAULT_QUEUE_BYTES, Overflow, QueueLimit};
+    let bytes = o.record_queue_bytes.unwrap_or(DEFAULT_QUEUE_BYTES);
+    if bytes == 0 {
+        return Err(ConfigError::invalid(
+            origin,
+            "output.record_queue_bytes",
+            "0 bytes: the queue needs at least 1 (an entry is always taken into an empty queue)",
+        ));
+    }
+    let overflow = match o.record_overflow.as_deref() {
+        None | Some("hold") => Overflow::Hold,
+        Some("drop") => Overflow::Drop,
+        Some(other) => {
+            return Err(ConfigError::invalid(
+                origin,
+                "output.record_overflow",
+                format!("unknown value {other:?}: use \"hold\" or \"drop\""),
+            ));
+        }
+    };
+    Ok(QueueLimit { bytes, overflow })
 }
 
 /// A path of the launch file: absolute, or relative to the launch file's folder.

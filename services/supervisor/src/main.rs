@@ -5,6 +5,8 @@ mod accounting;
 mod checkpoints;
 mod commander;
 mod commands;
+#[cfg(test)]
+mod fuzz;
 mod inprocess;
 mod introspect;
 mod janitor;
@@ -122,11 +124,20 @@ impl From<String> for Failure {
     }
 }
 
-/// Exit status of a run that completed but lost samples on the way.
+/// Exit status of a run that completed but lost something on the way: IMU samples (the
+/// solution has gaps), or messages of its recording (missed by the recorder, or dropped at its
+/// queue's bound with `record_overflow = "drop"`), so that the recording cannot replay the run
+/// exactly. Either way the outputs are whole and final (nothing to resume or re-run) but not
+/// exact, and the summary says what is missing and where.
 pub const EXIT_LOST: u8 = 3;
 /// Exit status of a run whose input stopped on an error (bad line, NaN, time backwards): the
 /// rows before it are written, the rest of the input was not read.
 pub const EXIT_INPUT: u8 = 4;
+/// Exit status of a run stopped because an output could not be written (a full disk, a write
+/// error on `solution.csv`, `summary.json`, the recording or the state files): the message
+/// names the file and the operating system's error; the stages were stopped and the shared
+/// memory removed; `ins run --resume DIR` continues the run once there is space again.
+pub const EXIT_OUTPUT: u8 = 5;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();

@@ -1,7 +1,11 @@
 //! Reactions to the health stage's status: what the supervisor does about a fault.
 //!
-//! - The IMU stream stopped while the navigation had not ended: the run goes to mode Fault and
-//!   ends with a message (the outputs are kept).
+//! - The IMU stream stopped while the navigation had not ended: said once, and waited for. A
+//!   replay's or simulation's stream stops only when the pipeline holds it back (a stage being
+//!   restarted, a stopped consumer), which the stale watch and the lossless give-up end (seen in
+//!   soaks: a consumer stopped for longer than the IMU timeout, killed and restarted, faulted
+//!   the run although it recovered exactly). A live sensor's health stage (`--live-source`)
+//!   reports a stopped stream as degraded, and the run waits for the device.
 //! - A stage's heartbeat is stale (and it has not finished): it is killed, so that its restart
 //!   policy applies.
 
@@ -12,21 +16,18 @@ use ins_messages::{
 /// What the supervisor is asked to do.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Reaction {
-    /// End the run in mode Fault from sample `from_seq` on.
-    Fault {
-        /// Why, for the message and the summary.
-        reason: String,
-        /// First sample in mode Fault.
-        from_seq: u64,
-    },
     /// Kill this stage if it still runs as process `pid`: it is stale.
     Kill(StageId, u32),
+    /// Say this (a warning): nothing to do.
+    Warn(String),
 }
 
 /// Follows the health status and keeps the last one.
 #[derive(Debug, Clone, Default)]
 pub struct HealthReactions {
     last: Option<HealthStatus>,
+    /// The stopped stream was reported (until it flows again).
+    reported_stop: bool,
 }
 
 impl HealthReactions {
@@ -48,11 +49,20 @@ impl HealthReactions {
             && hs.problems & PROBLEM_IMU_STOPPED != 0
             && !navigation_done
             && !faulted
+            && !self.reported_stop
         {
-            out.push(Reaction::Fault {
-                reason: "health: the IMU stream stopped".into(),
-                from_seq: hs.header.imu_seq + 1,
-            });
+            // A replay's or simulation's stream stops only when the pipeline holds it back: a
+            // stage being restarted, a stopped or slow consumer. The stale watch and the
+            // lossless give-up end those; the run waits for them (said once).
+            self.reported_stop = true;
+            out.push(Reaction::Warn(format!(
+                "the IMU stream stopped after sample {} (a stage recovering or holding it \
+                 back): waiting",
+                hs.header.imu_seq
+            )));
+        }
+        if hs.problems & PROBLEM_IMU_STOPPED == 0 {
+            self.reported_stop = false;
         }
         if hs.problems & PROBLEM_STAGE_STALE != 0 {
             for (i, sh) in hs.stages.iter().enumerate() {
@@ -79,7 +89,7 @@ mod tests {
     use ins_messages::{HEADER_END_OF_STREAM, HEALTH_DEGRADED};
 
     #[test]
-    fn a_stopped_imu_faults_the_run_once_and_stale_stages_are_killed() {
+    fn a_stopped_imu_is_said_once_and_stale_stages_are_killed() {
         let mut r = HealthReactions::default();
         let mut hs = HealthStatus {
             level: HEALTH_FAULT,
@@ -94,15 +104,16 @@ mod tests {
         assert_eq!(
             got,
             vec![
-                Reaction::Fault {
-                    reason: "health: the IMU stream stopped".into(),
-                    from_seq: 42
-                },
+                Reaction::Warn(
+                    "the IMU stream stopped after sample 41 (a stage recovering or holding it \
+                     back): waiting"
+                        .into()
+                ),
                 Reaction::Kill(StageId::Attitude, 0)
             ]
         );
-        // Already faulted, or the navigation ended: no second fault.
-        assert_eq!(r.on_status(&hs, false, true).len(), 1);
+        // Said once: the kill only.
+        assert_eq!(r.on_status(&hs, false, false).len(), 1);
         assert_eq!(r.on_status(&hs, true, false).len(), 1);
         // The final status is only kept.
         hs.header.flags = HEADER_END_OF_STREAM;

@@ -3,30 +3,38 @@
 //! Two threads besides the supervisor's own:
 //!
 //! - the **receiver**, with a node of its own (instance `recorder`), subscribes to the raw
-//!   inputs (`imu/raw`, `aiding/height`, `supervisor/mode`). It is connected before the
+//!   inputs (`imu/raw`, `aiding/height`). It is connected before the
 //!   supervisor reports ready, and the driver publishes nothing before the supervisor is ready,
-//!   so it sees every sample from the first; it only copies each payload into an unbounded
-//!   queue, so it never holds a lossless producer back for longer than a copy. What it missed
-//!   anyway (a jump of `imu_seq`, of the aiding's `stream_seq` or of the command number) is
-//!   counted and reported: such a recording cannot replay its run exactly.
+//!   so it sees every sample from the first; it only copies each payload into a queue bounded
+//!   in bytes (`[output] record_queue_bytes`). Past the bound it waits for room
+//!   (`record_overflow = "hold"`: the lossless driver is held back through iceoryx2's
+//!   back-pressure, nothing is lost) or the entry is dropped and counted (`"drop"`). What it
+//!   missed anyway (a jump of `imu_seq` or of the aiding's `stream_seq`) or dropped is
+//!   counted and reported: such a recording cannot replay its run exactly, and the run exits
+//!   with status 3.
 //! - the **writer** ([`RecordingSink`]) compresses and writes the queue to the MCAP file,
-//!   flushing about every second.
+//!   flushing about every second. A write error (a full disk) stops the recording; the event
+//!   loop sees it through its [`Tap`] and ends the run (exit status 5).
 //!
 //! The supervisor's event loop adds the derived messages through a [`Tap`]: the alignment
 //! report or navigation solution of every row of `solution.csv` (the very rows, by the
-//! writer's own rule) and every health status.
+//! writer's own rule) and every health status; and the mode commands (`supervisor/mode`), each
+//! new one as its commander issues it. They are the supervisor's own, and it never waits on a
+//! consumer of them: a recorder held by its queue would miss them on the wire.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, Sender, SyncSender, sync_channel};
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use ins_messages::layout::{Layout, to_bytes};
 use ins_messages::topics::{HeightAidingTopic, ModeCommandTopic, RawImuTopic};
-use ins_messages::{AlignmentState, HealthStatus, NavSolution, StageId, StageState, Topic};
-use ins_recording::{Entry, Recorder, RecordingSink, RecordingStats, channels};
-use ins_runtime::{Domain, Input, ReceiveError, Stage, StageOptions};
+use ins_messages::{
+    AlignmentState, HealthStatus, ModeCommand, NavSolution, StageId, StageState, Topic,
+};
+use ins_recording::{Entry, EntrySender, Recorder, RecordingSink, RecordingStats, channels};
+use ins_runtime::{Domain, Input, ReceiveError, Stage, StageOptions, Wakeable};
 
 use crate::launch::LaunchPlan;
 use crate::run::{RunFailure, StoredRun};
@@ -35,11 +43,13 @@ use crate::run::{RunFailure, StoredRun};
 pub const RECORDER_INSTANCE: &str = "recorder";
 /// Longest wait for the driver's publishers.
 const CONNECT_LIMIT: Duration = Duration::from_secs(30);
+/// Longest wait of the receiver without a sample: how soon it sees a stop request.
+const WAKE_DEADLINE: Duration = Duration::from_millis(50);
 
 /// A recording in progress.
 pub struct Session {
     sink: Option<RecordingSink>,
-    tx: Sender<Entry>,
+    tx: Option<EntrySender>,
     stop: Arc<AtomicBool>,
     receiver: Option<JoinHandle<()>>,
     ready: Receiver<Result<(), String>>,
@@ -59,7 +69,7 @@ impl Session {
         let meta = ins_recording::run_metadata(&plan_json, plan.site);
         let recorder = Recorder::create(path, meta, &channels::input_channels(), plan.site)
             .map_err(|e| setup(&e))?;
-        let sink = RecordingSink::spawn(recorder).map_err(|e| setup(&e))?;
+        let sink = RecordingSink::spawn_with(recorder, plan.record_queue).map_err(|e| setup(&e))?;
         let tx = sink.sender();
         let stop = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready) = sync_channel(1);
@@ -71,7 +81,7 @@ impl Session {
             .map_err(|e| setup(&e))?;
         Ok(Session {
             sink: Some(sink),
-            tx,
+            tx: Some(tx),
             stop,
             receiver: Some(receiver),
             ready,
@@ -96,12 +106,13 @@ impl Session {
     }
 
     /// The event loop's tap for the derived channels.
-    pub fn tap(&self) -> Tap {
-        Tap {
-            tx: self.tx.clone(),
+    pub fn tap(&self) -> Option<Tap> {
+        Some(Tap {
+            tx: self.tx.as_ref()?.clone(),
             pending: None,
             last_seq: None,
-        }
+            mode_topic: ModeCommandTopic::SPEC.service_name(),
+        })
     }
 
     /// Stops the receiver once it has taken what is queued, writes the rest and finishes the
@@ -109,10 +120,11 @@ impl Session {
     pub fn finish(mut self, tap: Option<Tap>) -> Result<RecordingStats, String> {
         drop(tap);
         self.stop_receiver();
-        let sink = self.sink.take().expect("finished once");
-        let (tx, _) = std::sync::mpsc::channel();
-        drop(std::mem::replace(&mut self.tx, tx));
-        sink.finish().map_err(|e| e.to_string())
+        self.tx.take();
+        match self.sink.take() {
+            Some(sink) => sink.finish().map_err(|e| e.to_string()),
+            None => Err(format!("recording {}: finished twice", self.file)),
+        }
     }
 
     fn stop_receiver(&mut self) {
@@ -127,14 +139,17 @@ impl Session {
 
 impl Drop for Session {
     fn drop(&mut self) {
-        // A run that failed: the file ends where the run did.
+        // A run that failed: the file ends where the run did, without waiting for room in the
+        // queue (what is queued is still written).
+        if let Some(sink) = &self.sink {
+            sink.abandon();
+        }
         self.stop_receiver();
-        if let Some(sink) = self.sink.take() {
-            let (tx, _) = std::sync::mpsc::channel();
-            drop(std::mem::replace(&mut self.tx, tx));
-            if let Err(e) = sink.finish() {
-                tracing::warn!("{e}");
-            }
+        self.tx.take();
+        if let Some(sink) = self.sink.take()
+            && let Err(e) = sink.finish()
+        {
+            tracing::warn!("{e}");
         }
     }
 }
@@ -162,7 +177,7 @@ impl Follow {
     }
 
     /// Whether `key` is new (not a repeat); sends what was skipped as missed.
-    fn take(&mut self, key: u64, first: u64, tx: &Sender<Entry>) -> bool {
+    fn take(&mut self, key: u64, first: u64, tx: &EntrySender) -> bool {
         let expected = self.next.unwrap_or(first);
         if key < expected {
             return false;
@@ -174,7 +189,7 @@ impl Follow {
                 "the recorder missed {count} sample(s) before {key}: the recording cannot \
                  replay the run exactly"
             );
-            let _ = tx.send(Entry::Missed {
+            tx.send(Entry::Missed {
                 topic: self.topic.clone(),
                 count,
             });
@@ -195,10 +210,15 @@ fn raw_entry<T: Layout + Copy>(topic: &str, t_ns: i64, v: &T) -> Entry {
 /// The receiver thread: its node, the three inputs, then drain until stopped.
 fn receive(
     options: StageOptions,
-    tx: &Sender<Entry>,
+    tx: &EntrySender,
     ready: &SyncSender<Result<(), String>>,
     stop: &AtomicBool,
 ) {
+    // SIGINT/SIGTERM are the event loop's: iceoryx2 keeps the last signal in one flag that the
+    // first thread to look takes, and a recorder that took it would stop recording while the
+    // run goes on. They are not delivered here (nor to the node's heartbeat thread, which
+    // inherits the mask), and this thread's waits do not look at them.
+    block_termination_signals();
     let stage = match Stage::new(options) {
         Ok(s) => s,
         Err(e) => {
@@ -210,19 +230,16 @@ fn receive(
         Ok::<_, ins_runtime::SetupError>((
             stage.subscriber::<RawImuTopic>()?,
             stage.subscriber::<HeightAidingTopic>()?,
-            stage.subscriber::<ModeCommandTopic>()?,
         ))
     })();
-    let (imu, aiding, mode) = match inputs {
+    let (imu, aiding) = match inputs {
         Ok(i) => i,
         Err(e) => {
             let _ = ready.send(Err(e.to_string()));
             return;
         }
     };
-    let connected = connect(&imu, stop)
-        .and_then(|()| connect(&aiding, stop))
-        .and_then(|()| connect(&mode, stop));
+    let connected = connect(&imu, stop).and_then(|()| connect(&aiding, stop));
     if let Err(e) = connected {
         let _ = ready.send(Err(e));
         return;
@@ -232,10 +249,9 @@ fn receive(
     let mut follow = [
         Follow::new::<RawImuTopic>(),
         Follow::new::<HeightAidingTopic>(),
-        Follow::new::<ModeCommandTopic>(),
     ];
     let mut drain = || -> Result<(), ReceiveError> {
-        let [f_imu, f_aid, f_mode] = &mut follow;
+        let [f_imu, f_aid] = &mut follow;
         while let Some(s) = imu.receive()? {
             if !s.header.is_end_of_stream() && f_imu.take(s.header.imu_seq, 0, tx) {
                 let _ = tx.send(raw_entry(&f_imu.topic, s.header.sensor_time_ns, &s));
@@ -246,28 +262,67 @@ fn receive(
                 let _ = tx.send(raw_entry(&f_aid.topic, s.header.sensor_time_ns, &s));
             }
         }
-        while let Some(c) = mode.receive()? {
-            if f_mode.take(c.command_id, 1, tx) {
-                let _ = tx.send(raw_entry(&f_mode.topic, c.header.sensor_time_ns, &c));
-            }
-        }
         Ok(())
     };
-    let end = stage.run(&[&imu, &aiding, &mode], |_wake| {
-        drain()?;
-        Ok(if stop.load(Ordering::Relaxed) {
-            ins_runtime::Flow::Finish
-        } else {
-            ins_runtime::Flow::Continue
-        })
-    });
-    // What came after the last wake-up (or the termination request).
-    if let Err(e) = end
-        .map(|_| ())
-        .map_err(|e| e.to_string())
-        .and_then(|()| drain().map_err(|e| e.to_string()))
-    {
+    if let Err(e) = until_stopped(&stage, &[&imu, &aiding], stop, &mut drain) {
         tracing::error!("recorder: {e}");
+    }
+}
+
+/// Blocks SIGINT and SIGTERM in the calling thread (and the threads it starts).
+fn block_termination_signals() {
+    // SAFETY: a signal set initialised by sigemptyset, then the calling thread's own mask.
+    unsafe {
+        let mut set: libc::sigset_t = std::mem::zeroed();
+        libc::sigemptyset(&mut set);
+        libc::sigaddset(&mut set, libc::SIGINT);
+        libc::sigaddset(&mut set, libc::SIGTERM);
+        libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut());
+    }
+}
+
+/// Wakes on the inputs (or every [`WAKE_DEADLINE`]) and drains them until `stop` is set,
+/// then takes what came last. A wait set of its own that ignores termination requests (see
+/// [`receive`]): the recorder ends when the supervisor stops it, also in a live run that
+/// flushes its pipeline after SIGTERM.
+fn until_stopped(
+    stage: &Stage,
+    inputs: &[&dyn Wakeable],
+    stop: &AtomicBool,
+    drain: &mut dyn FnMut() -> Result<(), ReceiveError>,
+) -> Result<(), String> {
+    use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder, ipc};
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| format!("creating the wait set: {e:?}"))?;
+    let guards = inputs
+        .iter()
+        .map(|i| waitset.attach_deadline(i.listener(), WAKE_DEADLINE))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| format!("attaching an input: {e:?}"))?;
+    stage.set_state(StageState::Running);
+    loop {
+        stage.tick();
+        let stopping = stop.load(Ordering::Relaxed);
+        if !stopping {
+            waitset
+                .wait_and_process_once(|id| {
+                    for (guard, input) in guards.iter().zip(inputs) {
+                        if id.has_event_from(guard) {
+                            // The notifications; `drain` takes the samples.
+                            let _ = input.listener().try_wait(|_| {});
+                        }
+                    }
+                    CallbackProgression::Continue
+                })
+                .map_err(|e| format!("waiting: {e:?}"))?;
+        }
+        drain().map_err(|e| e.to_string())?;
+        if stopping {
+            stage.set_state(StageState::Finished);
+            return Ok(());
+        }
     }
 }
 
@@ -306,9 +361,10 @@ impl Pending {
 /// the health. Follows the solution writer's rule: a sample at or below the last one offered
 /// is a repeat; a row is written when the writer's row count grew.
 pub struct Tap {
-    tx: Sender<Entry>,
+    tx: EntrySender,
     pending: Option<Pending>,
     last_seq: Option<u64>,
+    mode_topic: String,
 }
 
 impl Tap {
@@ -318,7 +374,7 @@ impl Tap {
         }
         self.last_seq = Some(seq);
         if wrote {
-            let _ = self.tx.send(p.entry());
+            self.tx.send(p.entry());
             self.pending = None;
         } else {
             self.pending = Some(p);
@@ -338,13 +394,25 @@ impl Tap {
     /// The writer finished; `wrote`: it wrote the last sample's row.
     pub fn finished(&mut self, wrote: bool) {
         if let (true, Some(p)) = (wrote, self.pending.take()) {
-            let _ = self.tx.send(p.entry());
+            self.tx.send(p.entry());
         }
+    }
+
+    /// A new mode command, as the supervisor published it.
+    pub fn command(&self, c: &ModeCommand) {
+        self.tx
+            .send(raw_entry(&self.mode_topic, c.header.sensor_time_ns, c));
     }
 
     /// A health status.
     pub fn health(&self, h: &HealthStatus) {
-        let _ = self.tx.send(Entry::Health(Box::new(*h)));
+        self.tx.send(Entry::Health(Box::new(*h)));
+    }
+
+    /// Why the recording stopped writing (a full disk, a write error), naming the file and
+    /// the error, if it did: the run ends.
+    pub fn failure(&self) -> Option<String> {
+        self.tx.failure()
     }
 }
 
@@ -357,6 +425,11 @@ pub fn stats_json(stats: &RecordingStats) -> serde_json::Value {
         "missed_by_topic": stats.missed,
         "bytes": stats.bytes,
         "flushes": stats.flushes,
+        "dropped": stats.dropped.values().sum::<u64>(),
+        "dropped_by_topic": stats.dropped,
+        "queue_bytes_max": stats.queue_bytes_max,
+        "queue_bytes_limit": stats.queue_bytes_limit,
+        "overflow": stats.overflow.name(),
     })
 }
 
@@ -405,6 +478,15 @@ pub fn report(
             "ins: warning: the recording misses {missed} input sample(s) ({:?}): it cannot \
              replay this run exactly",
             stats.missed
+        );
+    }
+    let dropped: u64 = stats.dropped.values().sum();
+    if dropped > 0 {
+        eprintln!(
+            "ins: warning: the recording dropped {dropped} message(s) at its queue's bound \
+             (output.record_queue_bytes = {}, record_overflow = \"drop\"; {:?}): it cannot \
+             replay this run exactly",
+            stats.queue_bytes_limit, stats.dropped
         );
     }
     if let Some(obj) = summary.as_object_mut() {

@@ -141,6 +141,56 @@ pub fn input_error_line(e: &Value) -> String {
     line
 }
 
+/// One line on a live sensor's outages (its device lost, its samples paused) from the
+/// driver's input report: how often, when (after which sample time), for how long, the
+/// reopen attempts and the samples lost; `None` when there were none.
+pub fn outages_line(input: &Value) -> Option<String> {
+    let lost = input["device_lost"].as_u64().unwrap_or(0);
+    let pauses = input["pauses"].as_u64().unwrap_or(0);
+    if lost + pauses == 0 {
+        return None;
+    }
+    let list = input["outages"].as_array().cloned().unwrap_or_default();
+    let mut parts: Vec<String> = list
+        .iter()
+        .take(3)
+        .map(|o| {
+            let what = match o["kind"].as_str() {
+                Some("paused") => "sent nothing".to_string(),
+                _ => format!("was lost ({})", o["error"].as_str().unwrap_or("?")),
+            };
+            let after = o["after_t_s"]
+                .as_f64()
+                .map_or("before any sample".to_string(), |t| {
+                    format!("after t = {t:.3} s")
+                });
+            format!(
+                "the sensor {} {what} {after} for {:.3} s{} ({} reopen attempts, {} samples lost)",
+                o["device"].as_str().unwrap_or("?"),
+                o["for_s"].as_f64().unwrap_or(0.0),
+                if o["ongoing"] == true {
+                    ", until the run stopped"
+                } else {
+                    ""
+                },
+                o["reopen_attempts"].as_u64().unwrap_or(0),
+                o["samples_lost"].as_u64().unwrap_or(0),
+            )
+        })
+        .collect();
+    if (lost + pauses) as usize > parts.len() {
+        parts.push(format!(
+            "{lost} losses and {pauses} pauses in all: away {:.3} s, silent {:.3} s, {} reopen \
+             attempts, {} samples lost",
+            input["away_s"].as_f64().unwrap_or(0.0),
+            input["paused_s"].as_f64().unwrap_or(0.0),
+            input["reopen_attempts"].as_u64().unwrap_or(0),
+            input["samples_lost_in_outages"].as_u64().unwrap_or(0),
+        ));
+    }
+    Some(parts.join("; "))
+}
+
 /// The summary of a run as JSON (`summary.json`).
 pub fn summary_json(r: &RunRecord) -> Value {
     json!({
@@ -312,6 +362,9 @@ pub fn print_summary(s: &serde_json::Value) {
     }
     if let Some(e) = s.get("input_error").filter(|v| !v.is_null()) {
         println!("input: {}", input_error_line(e));
+    }
+    if let Some(line) = s.get("input").and_then(outages_line) {
+        println!("input: {line}");
     }
     if let Some(h) = s.get("health").filter(|v| !v.is_null()) {
         let level = match h["level"].as_u64() {

@@ -107,6 +107,13 @@ fn pty() -> (std::fs::File, OwnedFd, String) {
         )
     };
     assert_eq!(rc, 0, "openpty: {}", std::io::Error::last_os_error());
+    // Not inherited by the processes the tests start: a test closes its master to unplug the
+    // device, which a copy held by a child would keep.
+    for fd in [master, slave] {
+        // SAFETY: fcntl on a descriptor openpty just opened.
+        let rc = unsafe { libc::fcntl(fd, libc::F_SETFD, libc::FD_CLOEXEC) };
+        assert_eq!(rc, 0);
+    }
     // SAFETY: both descriptors were just opened by openpty and are owned here.
     let (master, slave) = unsafe {
         (
@@ -663,5 +670,285 @@ fn a_stopped_consumer_never_holds_the_sensor_up() {
         "{summary}"
     );
     assert_eq!(summary["samples"]["read"], n, "{summary}");
+    assert_clean(&domain);
+}
+
+/// The driver's input report of the run in `domain` (`ins-driver --input-report`), once it
+/// satisfies `pred`: polled (bounded) while the run goes on.
+fn wait_report(
+    domain: &ins_runtime::Domain,
+    timeout: Duration,
+    what: &str,
+    pred: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    let path = std::env::temp_dir().join(format!("ins-{}-input.json", domain.as_str()));
+    let deadline = Instant::now() + timeout;
+    let mut last = serde_json::Value::Null;
+    while Instant::now() < deadline {
+        if let Some(r) = std::fs::read_to_string(&path)
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        {
+            if pred(&r) {
+                return r;
+            }
+            last = r;
+        }
+        // Bounded poll of a file the driver rewrites every second and at every checkpoint.
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    panic!("the input report never showed {what} within {timeout:?}: {last}");
+}
+
+/// Writes `frames` into the pty's master at about four times a 100 Hz sensor's rate.
+fn feed(master: &mut std::fs::File, frames: &[Vec<u8>]) {
+    for (k, f) in frames.iter().enumerate() {
+        master.write_all(f).unwrap();
+        if k % 4 == 3 {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+    master.flush().unwrap();
+}
+
+/// `ins run` on the serial device `path` (a 100 Hz MTi), with `extra` options.
+fn start_serial(domain: &ins_runtime::Domain, path: &str, out: &Path, extra: &[&str]) -> Proc {
+    let out_s = out.display().to_string();
+    let mut args: Vec<String> = [
+        "run",
+        "--serial",
+        path,
+        "--protocol",
+        "xsens",
+        "--baud",
+        "921600",
+        "--rate-hz",
+        "100",
+        "--out",
+        &out_s,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    args.extend(extra.iter().map(|s| s.to_string()));
+    args.extend(site_args());
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let p = Proc::spawn("ins", ins(domain, &args));
+    wait_driver_running(domain, Duration::from_secs(60));
+    p
+}
+
+/// Points the symlink `link` at `target` at once (as udev names a device that came back).
+fn point(link: &Path, target: &str) {
+    let tmp = link.with_extension("new");
+    let _ = std::fs::remove_file(&tmp);
+    std::os::unix::fs::symlink(target, &tmp).unwrap();
+    std::fs::rename(&tmp, link).unwrap();
+}
+
+#[test]
+fn a_lost_serial_device_is_reopened_at_its_path_and_the_run_goes_on_counting_the_losses() {
+    let rate = 100.0;
+    let n = 1500u64;
+    let (before, after) = (600usize, 800usize); // 200 samples sent while unplugged
+    let recs = drive(rate, n);
+    let mut enc = Encoder::new(Format::Float32, Mount::default(), rate);
+    let frames: Vec<Vec<u8>> = recs.iter().map(|r| enc.frame(r)).collect();
+    let domain = unique_domain("livelost");
+    let _g = DomainGuard(domain.clone());
+    let out = tempfile::tempdir().unwrap();
+    let dev = tempfile::tempdir().unwrap();
+    let link = dev.path().join("ttyMTi");
+    let (mut master, slave, name) = pty();
+    point(&link, &name);
+    let mut p = start_serial(&domain, link.to_str().unwrap(), out.path(), &[]);
+    feed(&mut master, &frames[..before]);
+    wait_report(&domain, Duration::from_secs(30), "the first frames", |r| {
+        r["frames"] == before as u64
+    });
+    // Unplugged: the far end of the line closes.
+    drop(master);
+    drop(slave);
+    let lost_at = Instant::now();
+    let r = wait_report(&domain, Duration::from_secs(10), "the loss", |r| {
+        r["device_lost"] == 1 && r["reopen_attempts"].as_u64() >= Some(4)
+    });
+    assert_eq!(r["outages"][0]["ongoing"], true, "{r}");
+    // Plugged in again: a new device under the same name.
+    let (mut master, _slave, name) = pty();
+    point(&link, &name);
+    let back_at = Instant::now();
+    feed(&mut master, &frames[after..]);
+    let expected = (before + frames.len() - after) as u64;
+    let r = wait_report(&domain, Duration::from_secs(30), "every frame", |r| {
+        r["frames"] == expected
+    });
+    let away = back_at.duration_since(lost_at).as_secs_f64();
+    let outage_s = r["outages"][0]["for_s"].as_f64().unwrap();
+    eprintln!(
+        "device away {away:.3} s in the test; outage to the first sample {outage_s:.3} s \
+         (reopened {:.3} s after the device came back); {r}",
+        outage_s - away
+    );
+    p.signal(libc::SIGTERM);
+    let (status, lines) = p.wait_exit(LONG);
+    // Samples were lost on the way: status 3, not an input error.
+    assert_eq!(status.code(), Some(3), "{lines:?}");
+    let summary = read_summary(out.path());
+    let input = &summary["input"];
+    let missed = (after - before) as u64;
+    assert_eq!(input["device_lost"], 1, "{input}");
+    assert_eq!(input["pauses"], 0, "{input}");
+    assert_eq!(input["gaps"], missed, "{input}");
+    let outage = &input["outages"][0];
+    assert_eq!(outage["kind"], "lost", "{outage}");
+    assert!(
+        outage["error"].as_str().is_some_and(|e| !e.is_empty()),
+        "{outage}"
+    );
+    assert_eq!(outage["samples_lost"], missed, "{outage}");
+    assert_eq!(outage["ongoing"], false, "{outage}");
+    assert!(outage["reopen_attempts"].as_u64().unwrap() >= 4, "{outage}");
+    assert!((outage["after_t_s"].as_f64().unwrap() - before as f64 / rate).abs() < 1e-6);
+    // The reopen attempts come at most 2 s apart.
+    assert!(outage_s < away + 2.0 + 1.0, "{outage}");
+    assert_eq!(summary["samples"]["lost"], missed, "{summary}");
+    assert_eq!(summary["samples"]["read"], n, "{summary}");
+    assert_eq!(summary["gaps_bridged"]["solutions"], 1, "{summary}");
+    assert_eq!(summary["gaps_bridged"]["samples"], missed, "{summary}");
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains("was lost") && l.contains("ttyMTi")),
+        "{lines:?}"
+    );
+    // The navigation covers the time after: the gap bridged, then every sample to the last.
+    let sol = rows(&out.path().join("solution.csv"));
+    let flagged: Vec<&Vec<String>> = sol.iter().filter(|r| r[11] != "ok").collect();
+    assert_eq!(flagged.len(), 1, "{flagged:?}");
+    assert_eq!(flagged[0][11], "gap_bridged|input_degraded");
+    let t_end: f64 = sol.last().unwrap()[0].parse().unwrap();
+    assert!((t_end - n as f64 / rate).abs() < 1e-6, "{t_end}");
+    // The health went degraded while the device was away, never to a fault.
+    let health = rows(&out.path().join("health.csv"));
+    assert!(health.iter().any(|r| r[9] == "degraded"), "{health:?}");
+    assert!(health.iter().all(|r| r[9] != "fault"), "{health:?}");
+    assert_clean(&domain);
+}
+
+#[test]
+fn a_run_stopped_while_its_device_is_away_exits_3_and_says_how_long_it_was_away() {
+    let rate = 100.0;
+    let recs = drive(rate, 300);
+    let mut enc = Encoder::new(Format::Float32, Mount::default(), rate);
+    let frames: Vec<Vec<u8>> = recs.iter().map(|r| enc.frame(r)).collect();
+    let domain = unique_domain("liveaway");
+    let _g = DomainGuard(domain.clone());
+    let out = tempfile::tempdir().unwrap();
+    let (mut master, slave, name) = pty();
+    let mut p = start_serial(&domain, &name, out.path(), &[]);
+    feed(&mut master, &frames);
+    wait_report(&domain, Duration::from_secs(30), "the frames", |r| {
+        r["frames"] == 300
+    });
+    drop(master);
+    drop(slave);
+    wait_report(&domain, Duration::from_secs(10), "the loss", |r| {
+        r["device_lost"] == 1 && r["reopen_attempts"].as_u64() >= Some(2)
+    });
+    p.signal(libc::SIGTERM);
+    let (status, lines) = p.wait_exit(LONG);
+    assert_eq!(status.code(), Some(3), "{lines:?}");
+    let summary = read_summary(out.path());
+    let outage = &summary["input"]["outages"][0];
+    assert_eq!(outage["ongoing"], true, "{outage}");
+    assert!(outage["for_s"].as_f64().unwrap() > 0.1, "{outage}");
+    // What the sensor sent since its last sample, at its rate: lost.
+    let missed = outage["samples_lost"].as_u64().unwrap();
+    assert!(missed >= 10, "{outage}");
+    assert_eq!(summary["samples"]["lost"], missed, "{summary}");
+    assert_eq!(summary["samples"]["read"], 300 + missed, "{summary}");
+    assert!(summary["input_error"].is_null(), "{summary}");
+    assert!(
+        lines.iter().any(|l| l.contains("until the run stopped")),
+        "{lines:?}"
+    );
+    assert_clean(&domain);
+}
+
+#[test]
+fn a_live_stream_that_pauses_is_waited_for_degraded_and_the_run_ends_normally() {
+    use ins_messages::topics::HealthTopic;
+    use ins_messages::{HEALTH_DEGRADED, HEALTH_FAULT, HEALTH_OK, PROBLEM_IMU_STOPPED};
+    let rate = 100.0;
+    let n = 1201u64; // --stop-after 12 ends on the last
+    let at = 500usize;
+    let recs = drive(rate, n);
+    let mut enc = Encoder::new(Format::Float32, Mount::default(), rate);
+    let frames: Vec<Vec<u8>> = recs.iter().map(|r| enc.frame(r)).collect();
+    let domain = unique_domain("livepause");
+    let _g = DomainGuard(domain.clone());
+    let out = tempfile::tempdir().unwrap();
+    let (mut master, _slave, name) = pty();
+    let mut p = start_serial(&domain, &name, out.path(), &["--stop-after", "12"]);
+    let opts =
+        ins_runtime::StageOptions::new(ins_messages::StageId::Tool, "test-health", domain.clone());
+    let watcher = ins_runtime::Stage::new(opts).unwrap();
+    let health = watcher.subscriber::<HealthTopic>().unwrap();
+    health.connect(Duration::from_secs(30)).unwrap();
+    feed(&mut master, &frames[..at]);
+    wait_report(&domain, Duration::from_secs(30), "the first frames", |r| {
+        r["frames"] == at as u64
+    });
+    // The sensor sends nothing for 5 s (the launch file's imu_stopped_ms is 2 s).
+    let pause = Instant::now() + Duration::from_secs(5);
+    let mut levels = Vec::new();
+    while Instant::now() < pause {
+        if let Some(hs) = health.receive_timeout(Duration::from_millis(100)).unwrap() {
+            levels.push((hs.level, hs.problems));
+        }
+    }
+    assert!(
+        levels
+            .iter()
+            .any(|(l, p)| *l == HEALTH_DEGRADED && p & PROBLEM_IMU_STOPPED != 0),
+        "{levels:?}"
+    );
+    assert!(levels.iter().all(|(l, _)| *l != HEALTH_FAULT), "{levels:?}");
+    let r = wait_report(&domain, Duration::from_secs(5), "the pause", |r| {
+        r["pauses"] == 1
+    });
+    assert_eq!(r["outages"][0]["kind"], "paused", "{r}");
+    feed(&mut master, &frames[at..]);
+    // Samples flow again: the health recovers.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let recovered = loop {
+        assert!(Instant::now() < deadline, "no ok status after the pause");
+        match health.receive_timeout(Duration::from_millis(100)).unwrap() {
+            Some(hs) if hs.problems & PROBLEM_IMU_STOPPED == 0 => break hs,
+            _ => {}
+        }
+    };
+    assert_eq!(recovered.level, HEALTH_OK, "{:#x}", recovered.problems);
+    drop(health);
+    drop(watcher);
+    let (status, lines) = p.wait_exit(LONG);
+    assert!(status.success(), "ins failed ({status}): {lines:?}");
+    let summary = read_summary(out.path());
+    let input = &summary["input"];
+    assert_eq!(
+        (input["pauses"].as_u64(), input["device_lost"].as_u64()),
+        (Some(1), Some(0))
+    );
+    let outage = &input["outages"][0];
+    assert!(outage["for_s"].as_f64().unwrap() >= 4.9, "{outage}");
+    assert_eq!(outage["samples_lost"], 0, "{outage}");
+    assert_eq!(outage["ongoing"], false, "{outage}");
+    assert_eq!(summary["samples"]["lost"], 0, "{summary}");
+    assert_eq!(summary["samples"]["read"], n, "{summary}");
+    let sol = rows(&out.path().join("solution.csv"));
+    assert!(sol.iter().all(|r| r[11] == "ok"), "{:?}", sol[0]);
+    let t_end: f64 = sol.last().unwrap()[0].parse().unwrap();
+    assert!((t_end - n as f64 / rate).abs() < 1e-6, "{t_end}");
     assert_clean(&domain);
 }

@@ -36,7 +36,10 @@ Examples:
   ins-driver --udp 0.0.0.0:16000 --protocol xsens --stop-after-s 600 --input-report in.json
 A live driver (--serial, --udp) publishes drop-and-count and ends on SIGINT/SIGTERM or after
 --stop-after-s of sensor time; a configuration problem of the sensor (no DeltaQ/DeltaV, fixed
-point, no time) stops it with status 17 and a message naming the output.";
+point, no time) stops it with status 17 and a message naming the output. A device that goes
+away (a hang-up, the end of the file, EIO, a socket error) is not an input error: the driver
+logs it, reopens the same path 50 ms later, then at doubling intervals up to 2 s, and goes
+on when it is back; the samples missed meanwhile are counted as lost (--input-report).";
 
 /// File format of `--imu`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -171,10 +174,15 @@ pub struct DriverCli {
     /// End a live run after this much sensor time [s] from its first sample.
     #[arg(long, value_name = "S", help_heading = "Live")]
     pub stop_after_s: Option<f64>,
-    /// Write the live decoder's counters (JSON) to this file, at every checkpoint and at the
-    /// end.
+    /// Write the live decoder's counters and the outages (lost device, pauses; JSON) to this
+    /// file, at every checkpoint, every second without samples and at the end.
     #[arg(long, value_name = "PATH", help_heading = "Live")]
     pub input_report: Option<PathBuf>,
+    /// A live sensor that sends no sample for longer than this [ms] (its device there) has
+    /// paused: the driver says so and waits; the samples it missed are counted when it comes
+    /// back.
+    #[arg(long, value_name = "MS", default_value_t = 1000, help_heading = "Live")]
+    pub paused_after_ms: u64,
 
     /// Simulated motion (when no --imu is given).
     #[arg(long, alias = "scenario", value_enum, default_value_t = SimKind::Stationary,

@@ -5,8 +5,17 @@
 //! `origin_mono_ns`.
 //!
 //! The run ends on SIGINT/SIGTERM or after `--stop-after-s` of sensor time; every stream then
-//! gets its end-of-stream sample so the pipeline flushes. The decoder's counters are written
-//! to `--input-report` (JSON) at every checkpoint and at the end.
+//! gets its end-of-stream sample so the pipeline flushes. The decoder's counters and the
+//! link's outages are written to `--input-report` (JSON) at every checkpoint, every second
+//! without samples, and at the end.
+//!
+//! A device that goes away (a failed read) is reopened with a backoff ([`super::link`]); one
+//! that sends no sample for `--paused-after-ms` has paused. Either way the driver waits, and
+//! when samples come again the decoder is told how long the stream was interrupted, so the
+//! first one's gap is counted from the sensor's counter (or from the time at the nominal
+//! rate) and flagged: the attitude stage bridges it. A run stopped meanwhile ends its streams
+//! after the samples the sensor sent since its last one (by the time at the nominal rate), so
+//! that they are counted as lost.
 //!
 //! Recovery: a live sensor cannot be read again. A restarted driver continues from its
 //! predecessor's checkpoint (the last sample's number, time, PacketCounter, SampleTimeFine
@@ -14,8 +23,6 @@
 //! the samples that came while no driver ran leave a hole that the supervisor counts as lost,
 //! and the decoder counts them as gaps.
 
-use std::io::{ErrorKind, Read};
-use std::net::UdpSocket;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -24,6 +31,7 @@ use ins_messages::{HEADER_CUT, StageState};
 use ins_runtime::{ReceiveError, Stage, mono_ns};
 use serde::{Deserialize, Serialize};
 
+use super::link::{Link, LinkStats, Reading};
 use super::outputs::Outputs;
 use super::recovery::Cutter;
 use super::summary::Summary;
@@ -31,56 +39,9 @@ use super::wire::raw_imu;
 use super::{DriverCli, DriverError, setup};
 
 /// Version of [`LiveState`]'s layout (the replay driver's is 1).
-const LIVE_STATE_FORMAT: u32 = 101;
-/// Longest wait in one read, so heartbeats and termination stay timely.
-const READ_TIMEOUT: Duration = Duration::from_millis(20);
+const LIVE_STATE_FORMAT: u32 = 102;
 /// Period of the input report when no checkpoint comes (no samples).
 const REPORT_PERIOD: Duration = Duration::from_secs(1);
-
-/// Where the bytes come from.
-pub(super) enum Port {
-    /// A serial port (or a pseudo-terminal).
-    Serial(Box<dyn serialport::SerialPort>),
-    /// A UDP socket bound to the given address: one frame per datagram, or a byte stream.
-    Udp(UdpSocket),
-}
-
-impl Port {
-    /// Opens the port of the command line (before the pipeline is ready, so that the sensor's
-    /// bytes wait in the kernel's buffer).
-    pub(super) fn open(cli: &DriverCli) -> Result<Port, DriverError> {
-        if let Some(path) = &cli.serial {
-            let name = path.display().to_string();
-            let port = serialport::new(name.as_str(), cli.baud)
-                .timeout(READ_TIMEOUT)
-                .open()
-                .map_err(|e| {
-                    DriverError::Setup(format!("cannot open the serial port {name}: {e}"))
-                })?;
-            return Ok(Port::Serial(port));
-        }
-        let addr = cli.udp.expect("a live source");
-        let socket = UdpSocket::bind(addr)
-            .map_err(|e| DriverError::Setup(format!("cannot bind UDP {addr}: {e}")))?;
-        socket
-            .set_read_timeout(Some(READ_TIMEOUT))
-            .map_err(|e| DriverError::Setup(format!("UDP {addr}: {e}")))?;
-        Ok(Port::Udp(socket))
-    }
-
-    /// Reads what is there (0 after the timeout without data).
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let r = match self {
-            Port::Serial(p) => p.read(buf),
-            Port::Udp(s) => s.recv(buf),
-        };
-        match r {
-            Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock) => Ok(0),
-            Err(e) if e.kind() == ErrorKind::Interrupted => Ok(0),
-            other => other,
-        }
-    }
-}
 
 /// The live driver's checkpoint: where the stream and the sensor stood.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -95,37 +56,33 @@ struct LiveState {
     last_time_fine: Option<u32>,
     sampled: bool,
     counters: Counters,
+    /// The lost devices and pauses so far.
+    link: LinkStats,
 }
 
-/// The input report: the decoder's counters as JSON.
-pub fn input_report_json(c: &Counters) -> String {
-    format!(
-        "{{\"frames\":{},\"checksum_errors\":{},\"resyncs\":{},\"bytes_skipped\":{},\"gaps\":{},\
-         \"invalid\":{},\"other_messages\":{}}}\n",
-        c.frames,
-        c.checksum_errors,
-        c.resyncs,
-        c.bytes_skipped,
-        c.gaps,
-        c.invalid,
-        c.other_messages
-    )
-}
-
-fn write_report(path: Option<&Path>, c: &Counters) {
-    let Some(path) = path else { return };
-    let tmp = path.with_extension("tmp");
-    let written =
-        std::fs::write(&tmp, input_report_json(c)).and_then(|()| std::fs::rename(&tmp, path));
-    if let Err(e) = written {
-        tracing::warn!("writing the input report {}: {e}", path.display());
+/// The input report: the decoder's counters, with the fields of `outages` (an object: the
+/// lost devices and pauses) as JSON.
+pub fn input_report_json(c: &Counters, outages: &serde_json::Value) -> String {
+    let mut report = serde_json::json!({
+        "frames": c.frames,
+        "checksum_errors": c.checksum_errors,
+        "resyncs": c.resyncs,
+        "bytes_skipped": c.bytes_skipped,
+        "gaps": c.gaps,
+        "invalid": c.invalid,
+        "other_messages": c.other_messages,
+    });
+    if let (Some(r), Some(o)) = (report.as_object_mut(), outages.as_object()) {
+        r.extend(o.clone());
     }
+    report.to_string() + "\n"
 }
 
 /// The live stream's state.
 struct Live<'a> {
     stage: &'a Stage,
     outputs: &'a mut Outputs,
+    link: Link,
     decoder: Decoder,
     cutter: Cutter,
     next_seq: u64,
@@ -133,6 +90,13 @@ struct Live<'a> {
     first_t_ns: Option<i64>,
     stop_after_ns: Option<i64>,
     report: Option<&'a Path>,
+    last_report: Instant,
+    /// The sensor's nominal rate [Hz].
+    rate_hz: f64,
+    /// No sample for longer than this (the device there) is a pause.
+    paused_after: Duration,
+    /// CLOCK_MONOTONIC [ns] of the read that gave the last sample.
+    last_sample_ns: Option<u64>,
 }
 
 impl Live<'_> {
@@ -147,11 +111,24 @@ impl Live<'_> {
             last_time_fine: point.and_then(|p| p.time_fine),
             sampled: point.is_some(),
             counters: self.decoder.counters(),
+            link: self.link.stats.clone(),
         }
     }
 
-    fn checkpoint(&self) -> Result<(), DriverError> {
-        write_report(self.report, &self.decoder.counters());
+    fn write_report(&mut self) {
+        self.last_report = Instant::now();
+        let Some(path) = self.report else { return };
+        let outages = self.link.stats.json(&self.link.name(), mono_ns());
+        let text = input_report_json(&self.decoder.counters(), &outages);
+        let tmp = path.with_extension("tmp");
+        let written = std::fs::write(&tmp, text).and_then(|()| std::fs::rename(&tmp, path));
+        if let Err(e) = written {
+            tracing::warn!("writing the input report {}: {e}", path.display());
+        }
+    }
+
+    fn checkpoint(&mut self) -> Result<(), DriverError> {
+        self.write_report();
         self.stage
             .checkpoint_source(
                 self.next_seq,
@@ -163,62 +140,106 @@ impl Live<'_> {
     }
 
     /// Reads, decodes and publishes until the end; `Ok(true)` when terminated by a signal.
-    fn stream(&mut self, port: &mut Port) -> Result<bool, DriverError> {
+    fn stream(&mut self) -> Result<bool, DriverError> {
         let mut buf = vec![0u8; 64 * 1024];
-        let mut last_report = Instant::now();
         loop {
             self.stage.heartbeat_if_due();
             if self.stage.termination_requested() {
+                self.stop_in_outage();
                 return Ok(true);
             }
-            let n = port
-                .read(&mut buf)
-                .map_err(|e| DriverError::Setup(format!("reading the sensor: {e}")))?;
+            let after_t_s = self.first_t_ns.map(|_| self.last_t_ns as f64 * 1e-9);
+            let read = self.link.read(&mut buf, after_t_s);
             let received_ns = mono_ns();
-            if n > 0 {
-                self.decoder.push(&buf[..n]);
+            match read {
+                Reading::Bytes(n) => {
+                    if self.link.outage().is_some()
+                        && let Some(t) = self.last_sample_ns
+                    {
+                        self.decoder.interrupted(received_ns.saturating_sub(t));
+                    }
+                    self.decoder.push(&buf[..n]);
+                }
+                // What a frame had of the device that went is not continued by the next.
+                Reading::Lost => self.decoder.finish(),
+                Reading::Nothing => {}
             }
-            while let Some(r) = self.decoder.next_record() {
-                let r = r?;
-                let mut raw = raw_imu(&r, received_ns);
-                let cut = self.cutter.is_cut(r.t_ns);
-                if cut {
-                    raw.header.flags |= HEADER_CUT;
-                }
-                self.outputs
-                    .imu
-                    .publish(raw)
-                    .map_err(|e| setup("raw IMU")(&e))?;
-                self.next_seq = r.seq + 1;
-                self.last_t_ns = r.t_ns;
-                let first = *self.first_t_ns.get_or_insert(r.t_ns);
-                if cut {
-                    self.checkpoint()?;
-                    last_report = Instant::now();
-                }
-                if self.stop_after_ns.is_some_and(|s| r.t_ns - first >= s) {
-                    return Ok(false);
-                }
+            if self.publish_records(received_ns)? {
+                return Ok(false);
             }
-            if last_report.elapsed() >= REPORT_PERIOD {
-                write_report(self.report, &self.decoder.counters());
-                last_report = Instant::now();
+            self.watch_silence(received_ns);
+            if self.last_report.elapsed() >= REPORT_PERIOD {
+                self.write_report();
             }
         }
     }
+
+    /// Publishes the records decoded so far; `Ok(true)` once `--stop-after-s` is reached.
+    fn publish_records(&mut self, received_ns: u64) -> Result<bool, DriverError> {
+        while let Some(r) = self.decoder.next_record() {
+            let r = r?;
+            if self.link.outage().is_some() {
+                self.link.resumed(r.seq.saturating_sub(self.next_seq));
+            }
+            self.last_sample_ns = Some(received_ns);
+            let mut raw = raw_imu(&r, received_ns);
+            let cut = self.cutter.is_cut(r.t_ns);
+            if cut {
+                raw.header.flags |= HEADER_CUT;
+            }
+            self.outputs
+                .imu
+                .publish(raw)
+                .map_err(|e| setup("raw IMU")(&e))?;
+            self.next_seq = r.seq + 1;
+            self.last_t_ns = r.t_ns;
+            let first = *self.first_t_ns.get_or_insert(r.t_ns);
+            if cut {
+                self.checkpoint()?;
+            }
+            if self.stop_after_ns.is_some_and(|s| r.t_ns - first >= s) {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+
+    /// No sample for longer than `--paused-after-ms` with the device there: a pause.
+    fn watch_silence(&mut self, now_ns: u64) {
+        if self.link.outage().is_some() {
+            return;
+        }
+        if let Some(t) = self.last_sample_ns
+            && now_ns.saturating_sub(t) > self.paused_after.as_nanos() as u64
+        {
+            let after_t_s = Some(self.last_t_ns as f64 * 1e-9);
+            self.link.pause(t, after_t_s, self.paused_after);
+        }
+    }
+
+    /// Stopped during an outage: the samples the sensor sent since its last one (by the time
+    /// at the nominal rate) are lost; the streams end after them, so the run counts them.
+    fn stop_in_outage(&mut self) {
+        if self.link.outage().is_none() {
+            return;
+        }
+        let missed = match self.last_sample_ns {
+            Some(t) => (mono_ns().saturating_sub(t) as f64 * 1e-9 * self.rate_hz).floor() as u64,
+            None => 0,
+        };
+        self.next_seq += missed;
+        self.last_t_ns += (missed as f64 / self.rate_hz * 1e9).round() as i64;
+        self.link.stopped(missed);
+    }
 }
 
-/// Runs the live driver on `port` (the stage and its publishers are up).
+/// Runs the live driver on `link` (the stage and its publishers are up).
 pub(super) fn run(
     stage: &Stage,
     outputs: &mut Outputs,
-    mut port: Port,
+    link: Link,
     cli: &DriverCli,
 ) -> (Option<Summary>, Result<(), DriverError>) {
-    let config = DecoderConfig {
-        rate_hz: Some(cli.rate_hz),
-        mount: cli.mount,
-    };
     let restored = match stage.restore::<LiveState>(LIVE_STATE_FORMAT) {
         Ok(r) => r.map(|r| r.state),
         Err(e) => return (None, Err(DriverError::Setup(e.to_string()))),
@@ -230,41 +251,16 @@ pub(super) fn run(
     } else {
         stage.wait_for_ready(&names, timeout)
     };
-    let decoder = match &restored {
-        Some(s) if s.sampled => Decoder::resume(
-            config,
-            &ResumePoint {
-                seq: s.next_seq - 1,
-                t_ns: s.last_t_ns,
-                counter: s.last_counter,
-                time_fine: s.last_time_fine,
-                counters: s.counters,
-            },
-        ),
-        _ => Decoder::new(config),
-    };
-    let mut live = Live {
-        stage,
-        outputs,
-        decoder,
-        cutter: restored
-            .as_ref()
-            .map_or(Cutter::new(cli.checkpoint_s), |s| s.cutter),
-        next_seq: restored.as_ref().map_or(0, |s| s.next_seq),
-        last_t_ns: restored.as_ref().map_or(0, |s| s.last_t_ns),
-        first_t_ns: restored.as_ref().and_then(|s| s.first_t_ns),
-        stop_after_ns: cli.stop_after_s.map(|s| (s * 1e9).round() as i64),
-        report: cli.input_report.as_deref(),
-    };
+    let mut live = Live::new(stage, outputs, link, cli, restored.as_ref());
     let start = Instant::now();
     let result = match ready {
-        Ok(()) => begin(&mut live, restored.is_some()).and_then(|()| live.stream(&mut port)),
+        Ok(()) => begin(&mut live, restored.is_some()).and_then(|()| live.stream()),
         Err(ReceiveError::Interrupted) => Ok(true),
         Err(e) => Err(DriverError::Setup(format!("waiting for consumers: {e}"))),
     };
     // Bytes still held at the end are input not read, not skipped: they are not counted.
     let counters = live.decoder.counters();
-    write_report(live.report, &counters);
+    live.write_report();
     let failed = result.is_err();
     let ended = live.outputs.end_all(live.next_seq, live.last_t_ns, failed);
     let terminated = matches!(result, Ok(true));
@@ -273,6 +269,7 @@ pub(super) fn run(
         (Ok(_), true) => StageState::Stopping,
         (Ok(_), false) => StageState::Finished,
     });
+    let link = &live.link.stats;
     tracing::info!(
         frames = counters.frames,
         checksum_errors = counters.checksum_errors,
@@ -280,6 +277,9 @@ pub(super) fn run(
         bytes_skipped = counters.bytes_skipped,
         gaps = counters.gaps,
         invalid = counters.invalid,
+        device_lost = link.lost,
+        pauses = link.paused,
+        samples_lost_in_outages = link.samples_lost,
         "live input"
     );
     let summary = Summary {
@@ -290,6 +290,54 @@ pub(super) fn run(
         ..Summary::default()
     };
     (Some(summary), result.map(|_| ()).and(ended))
+}
+
+impl<'a> Live<'a> {
+    /// The stream's state at the start: afresh, or where a predecessor's checkpoint stood.
+    fn new(
+        stage: &'a Stage,
+        outputs: &'a mut Outputs,
+        mut link: Link,
+        cli: &'a DriverCli,
+        restored: Option<&LiveState>,
+    ) -> Self {
+        let config = DecoderConfig {
+            rate_hz: Some(cli.rate_hz),
+            mount: cli.mount,
+        };
+        let decoder = match restored {
+            Some(s) if s.sampled => Decoder::resume(
+                config,
+                &ResumePoint {
+                    seq: s.next_seq - 1,
+                    t_ns: s.last_t_ns,
+                    counter: s.last_counter,
+                    time_fine: s.last_time_fine,
+                    counters: s.counters,
+                },
+            ),
+            _ => Decoder::new(config),
+        };
+        if let Some(s) = restored {
+            link.restore(s.link.clone());
+        }
+        Live {
+            stage,
+            outputs,
+            link,
+            decoder,
+            cutter: restored.map_or(Cutter::new(cli.checkpoint_s), |s| s.cutter),
+            next_seq: restored.map_or(0, |s| s.next_seq),
+            last_t_ns: restored.map_or(0, |s| s.last_t_ns),
+            first_t_ns: restored.and_then(|s| s.first_t_ns),
+            stop_after_ns: cli.stop_after_s.map(|s| (s * 1e9).round() as i64),
+            report: cli.input_report.as_deref(),
+            last_report: Instant::now(),
+            rate_hz: cli.rate_hz,
+            paused_after: Duration::from_millis(cli.paused_after_ms),
+            last_sample_ns: None,
+        }
+    }
 }
 
 /// Before the first sample: the truth and aiding streams (which a live run has not) end, and a

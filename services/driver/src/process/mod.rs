@@ -24,6 +24,7 @@
 
 mod cli;
 mod error_report;
+mod link;
 mod live;
 mod open;
 mod outputs;
@@ -48,6 +49,7 @@ use stream::Driver;
 
 pub use cli::{DriverCli, EXIT_STATUS_HELP, FormatArg, GradeArg, OnError, Protocol, SimKind};
 pub use error_report::{Unread, report_json as error_report_json, unread_after};
+pub use link::{REOPEN_FIRST, REOPEN_MAX};
 pub use live::input_report_json;
 pub use open::{open_source, road_script};
 pub use recovery::Cutter;
@@ -108,9 +110,10 @@ pub fn main(cli: DriverCli) -> i32 {
 }
 
 /// The live driver (`--serial`, `--udp`): the port is opened before the stage, so the sensor's
-/// bytes wait in the kernel's buffer while the pipeline gets ready.
+/// bytes wait in the kernel's buffer while the pipeline gets ready. A restarted driver whose
+/// device is away (gone while it was restarted) starts reopening it.
 fn run_live(cli: &DriverCli) -> (Option<Summary>, Result<(), DriverError>) {
-    let port = live::Port::open(cli);
+    let port = link::Link::open(cli, cli.stage.successor || cli.stage.restore.is_some());
     let stage = match Stage::new(cli.stage.init(StageId::Driver)) {
         Ok(s) => s,
         Err(e) => {

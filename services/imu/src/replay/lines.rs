@@ -1,9 +1,14 @@
 //! Line reading with 1-based numbers, comment skipping and a look-ahead buffer.
 
 use std::collections::VecDeque;
-use std::io::BufRead;
+use std::io::{BufRead, Read};
 
 use crate::error::ReplayError;
+
+/// The longest line the text readers take, in bytes, its line end included: a longer one is an
+/// error ([`ReplayError::Io`], which stops the reading under either policy), so a reader never
+/// holds more than about this much of a file.
+pub const MAX_LINE_BYTES: usize = 1 << 20;
 
 pub(crate) struct Lines<R> {
     reader: R,
@@ -49,8 +54,10 @@ impl<R: BufRead> Lines<R> {
         }
         loop {
             self.bytes.clear();
-            let n = self
-                .reader
+            // At most MAX_LINE_BYTES: a file without line ends (a binary file given by mistake)
+            // would otherwise be read into memory whole as one line.
+            let n = (&mut self.reader)
+                .take(MAX_LINE_BYTES as u64)
                 .read_until(b'\n', &mut self.bytes)
                 .map_err(|source| ReplayError::Io {
                     file: self.file.clone(),
@@ -62,6 +69,18 @@ impl<R: BufRead> Lines<R> {
             }
             self.bytes_read += n as u64;
             self.line_no += 1;
+            if n == MAX_LINE_BYTES && self.bytes.last() != Some(&b'\n') {
+                return Err(ReplayError::Io {
+                    file: self.file.clone(),
+                    line: Some(self.line_no),
+                    source: std::io::Error::new(
+                        std::io::ErrorKind::InvalidData,
+                        format!(
+                            "line longer than {MAX_LINE_BYTES} bytes (not a text file of this format?)"
+                        ),
+                    ),
+                });
+            }
             // Invalid UTF-8 becomes U+FFFD, which then fails number parsing: reported, not lost.
             let s = String::from_utf8_lossy(&self.bytes);
             let trimmed = s.trim();

@@ -12,6 +12,8 @@
 //! - [`Format::KfGins`], KF-GINS IMU text: whitespace-separated `time dθx dθy dθz dvx dvy dvz`
 //!   (exactly seven columns; `#`/`%` lines are comments) in a front-right-down body frame, mapped
 //!   to RFU as x = y_frd, y = x_frd, z = −z_frd. `time` is the end of the interval.
+//! - A described CSV, opened with [`Replay::open_described`]: another logger's columns, units,
+//!   time base (seconds, or GPS week and time of week) and mounting, given by a [`CsvDescription`].
 //!
 //! Interval and time rules:
 //! - The nominal interval is the header's for PSINS; for CSV and KF-GINS it is
@@ -23,7 +25,8 @@
 //! - Sensor range: each axis of Δθ/dt and Δv/dt is checked against [`RangeLimits`].
 //!
 //! Bad input follows [`ReplayConfig::policy`] (see [`crate::ErrorPolicy`]); what was skipped is
-//! in [`Replay::report`].
+//! in [`Replay::report`]. A line longer than [`MAX_LINE_BYTES`] (1 MiB) ends the reading with a
+//! read error naming its line (it is not text of these formats).
 //!
 //! ```no_run
 //! use ins_imu::{Format, Replay, ReplayConfig};
@@ -41,6 +44,7 @@
 //! # Ok::<(), ins_imu::ReplayError>(())
 //! ```
 
+mod described;
 pub(crate) mod lines;
 mod psins;
 
@@ -48,6 +52,10 @@ use std::fs::File;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 
+pub use described::{
+    AccelUnit, CsvDescription, Delimiter, GyroUnit, STANDARD_GRAVITY, SampleKind, Units,
+};
+pub use lines::MAX_LINE_BYTES;
 pub use psins::PsinsHeader;
 
 use crate::error::{ErrorPolicy, ReplayError, ReplayReport};
@@ -122,6 +130,10 @@ impl Default for ReplayConfig {
     }
 }
 
+/// The largest |time| [s] of a sample: integer nanoseconds in an `i64` span ±292 years. A time
+/// beyond it is refused instead of being saturated (every later sample would get the same time).
+pub(crate) const MAX_TIME_S: f64 = i64::MAX as f64 * 1e-9;
+
 /// Data lines examined to estimate the nominal interval.
 const MEDIAN_LINES: usize = 21;
 
@@ -151,6 +163,8 @@ enum Parser {
         to_mps: [f64; 3],
     },
     KfGins,
+    /// A described CSV ([`Replay::open_described`]).
+    Described(Box<described::Described>),
 }
 
 /// A replay of one file: an iterator of `Result<ImuRecord, ReplayError>`.
@@ -367,7 +381,20 @@ impl<R: BufRead> Replay<R> {
                 ..
             } => {
                 let v = parse_fields::<6>(file, line, &self.lines.text, psins::COLUMNS, 6, None)?;
-                let t_ns = t0_ns + self.slots as i64 * ts_ns;
+                // Checked: from a t0 near the end of the time base the samples run out of it
+                // (an overflow would panic in a debug build and wrap around in release).
+                let t_ns = i64::try_from(self.slots)
+                    .ok()
+                    .and_then(|k| k.checked_mul(*ts_ns))
+                    .and_then(|d| t0_ns.checked_add(d))
+                    .ok_or_else(|| ReplayError::Header {
+                        file: file.to_string(),
+                        line,
+                        problem: format!(
+                            "sample {} is beyond ±292 years (the nanosecond time base) from t0",
+                            self.slots
+                        ),
+                    })?;
                 let dtheta = [v[0] * to_rad[0], v[1] * to_rad[1], v[2] * to_rad[2]];
                 let dv = [v[3] * to_mps[0], v[4] * to_mps[1], v[5] * to_mps[2]];
                 (t_ns, self.nominal_dt, dtheta, dv)
@@ -393,6 +420,7 @@ impl<R: BufRead> Replay<R> {
                 // Front-right-down to right-forward-up.
                 (t_ns, dt, [v[2], v[1], -v[3]], [v[5], v[4], -v[6]])
             }
+            Parser::Described(_) => self.described_sample(line, &mut flags)?,
         };
         self.check_range(line, dt, &dtheta, &dv)?;
         Ok(ImuRecord {
@@ -413,6 +441,13 @@ impl<R: BufRead> Replay<R> {
         flags: &mut u64,
     ) -> Result<(i64, f64), ReplayError> {
         let nominal = self.nominal_dt;
+        if t.is_nan() || t.abs() >= MAX_TIME_S {
+            return Err(ReplayError::Malformed {
+                file: self.lines.file().to_string(),
+                line,
+                problem: format!("time {t} s is beyond ±292 years (the nanosecond time base)"),
+            });
+        }
         let dt = match self.previous_t {
             None => nominal,
             Some(previous) if t <= previous => {
@@ -589,7 +624,12 @@ fn median_interval<R: BufRead>(lines: &mut Lines<R>, parser: &Parser) -> Result<
             Parser::Csv { columns, .. } => text.split(',').nth(columns[0])?,
             _ => text.split_ascii_whitespace().next()?,
         };
-        field.trim().parse::<f64>().ok().filter(|t| t.is_finite())
+        // Times check_time accepts (finite intervals between them).
+        field
+            .trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|t| t.abs() < MAX_TIME_S)
     };
     let times: Vec<f64> = buffered.iter().filter_map(|(_, t)| time_of(t)).collect();
     let mut intervals: Vec<f64> = times

@@ -106,6 +106,16 @@ pub(super) fn read_header<R: BufRead>(lines: &mut Lines<R>) -> Result<PsinsHeade
         }
         let bad = match k {
             1 if row[4] <= 0.0 => Some(format!("sampling interval {} ms is not positive", row[4])),
+            // The sample times are integer nanoseconds from t0: both must fit that time base
+            // (an interval under 1 ns would give every sample the same time).
+            1 if row[4] * 1e6 < 1.0 || row[4] * 1e-3 >= super::MAX_TIME_S => Some(format!(
+                "sampling interval {} ms is outside 1 ns..292 years (the nanosecond time base)",
+                row[4]
+            )),
+            1 if row[3].abs() >= super::MAX_TIME_S => Some(format!(
+                "t0 = {} s is beyond ±292 years (the nanosecond time base)",
+                row[3]
+            )),
             1 if !(9.0..=10.5).contains(&row[5]) => {
                 Some(format!("g = {} m/s² is not plausible", row[5]))
             }

@@ -57,6 +57,9 @@ pub struct Decoder {
     /// The packet layout of the last usable frame, and of the last frame.
     layout: Option<u64>,
     last_layout: Option<u64>,
+    /// Host time [ns] without a record before the bytes pushed since (see
+    /// [`Decoder::interrupted`]).
+    interruption: Option<u64>,
 }
 
 /// Rotation vector of the quaternion `q` (scalar first, any norm): `2·atan2(|v|, q0)·v/|v|`,
@@ -85,6 +88,7 @@ impl Decoder {
             invalid: 0,
             layout: None,
             last_layout: None,
+            interruption: None,
         }
     }
 
@@ -120,6 +124,18 @@ impl Decoder {
                 time_fine: l.time_fine,
                 counters: self.counters(),
             })
+    }
+
+    /// The stream was interrupted: `elapsed_ns` of host time passed since the last record
+    /// when the next bytes are pushed (the device went away and came back, or fell silent).
+    /// The next record's gap is then taken from the sensor's PacketCounter as usual, with the
+    /// counter's u16 wrap-arounds while away counted from the time elapsed at the configured
+    /// rate; from its SampleTimeFine without a counter; and from the time elapsed at the rate
+    /// when the sensor has neither, or when its clock went backwards (a device that
+    /// restarted: its counter restarted too). Without a rate the counter and clock are all
+    /// there is. A later call replaces an earlier one.
+    pub fn interrupted(&mut self, elapsed_ns: u64) {
+        self.interruption = Some(elapsed_ns);
     }
 
     /// Appends bytes read from the port.
@@ -238,6 +254,7 @@ impl Decoder {
     fn timing(&mut self, m: &Mtdata2) -> Result<Option<(u64, i64, f64, u64)>, XsensError> {
         let rate = self.config.rate_hz.filter(|r| r.is_finite() && *r > 0.0);
         let nominal_ticks = rate.map(|r| f64::from(TICKS_PER_S) / r);
+        let interruption = self.interruption.take();
         let Some(last) = self.last else {
             // The first message.
             let Some(rate) = rate else {
@@ -258,6 +275,11 @@ impl Decoder {
                 .map_or((dt * 1e9).round() as i64, |t| i64::from(t) * 100_000);
             return Ok(Some((0, t_ns, dt, 0)));
         };
+        if let (Some(elapsed_ns), Some(rate)) = (interruption, rate)
+            && let Some(t) = across_interruption(&last, m, elapsed_ns, rate)
+        {
+            return Ok(Some(t));
+        }
         let steps_counter = match (last.counter, m.counter) {
             (Some(a), Some(b)) => Some(u64::from(b.wrapping_sub(a))),
             _ => None,
@@ -278,15 +300,63 @@ impl Decoder {
             self.invalid += 1;
             return Ok(None);
         }
-        let (t_ns, dt) = match (ticks, rate) {
+        let (step_ns, dt) = match (ticks, rate) {
             (Some(t), _) => (
-                last.t_ns + t as i64 * 100_000,
+                t as i64 * 100_000,
                 t as f64 / steps as f64 / f64::from(TICKS_PER_S),
             ),
-            (None, Some(r)) => (last.t_ns + (steps as f64 / r * 1e9).round() as i64, 1.0 / r),
+            (None, Some(r)) => ((steps as f64 / r * 1e9).round() as i64, 1.0 / r),
             (None, None) => return Err(XsensError::NoTime),
+        };
+        // Checked: frames whose clock jumps by up to half its range each (or a resume point
+        // near the end) would run the time out of i64 (a panic in a debug build, a time
+        // wrapped into the past in release); such a frame is unusable.
+        let Some(t_ns) = last.t_ns.checked_add(step_ns) else {
+            self.invalid += 1;
+            return Ok(None);
         };
         let seq = last.seq.wrapping_add(steps);
         Ok(Some((seq, t_ns, dt, steps - 1)))
     }
+}
+
+/// (seq, t_ns, dt, samples missing before) of the first message after an interruption of
+/// `elapsed_ns` of host time (see [`Decoder::interrupted`]) when the counter and clock cannot
+/// tell it alone; `None` when they can (the usual timing applies).
+fn across_interruption(
+    last: &Last,
+    m: &Mtdata2,
+    elapsed_ns: u64,
+    rate: f64,
+) -> Option<(u64, i64, f64, u64)> {
+    // Samples the sensor produced meanwhile, this one included, at its configured rate.
+    let expected = ((elapsed_ns as f64 * 1e-9 * rate).round() as u64).max(1);
+    let ticks = match (last.time_fine, m.time_fine) {
+        (Some(a), Some(b)) => Some(u64::from(b.wrapping_sub(a))),
+        _ => None,
+    };
+    let restarted = ticks.is_some_and(|t| t > u64::from(u32::MAX / 2));
+    let steps = match (last.counter, m.counter) {
+        _ if restarted => expected,
+        (Some(a), Some(b)) => {
+            let n = u64::from(b.wrapping_sub(a));
+            // Whole turns of the u16 counter while away, from the time elapsed.
+            let turns = ((expected as f64 - n as f64) / 65536.0).round().max(0.0) as u64;
+            if n == 0 || turns == 0 {
+                return None;
+            }
+            n + turns * 65536
+        }
+        _ if ticks.is_some() => return None,
+        _ => expected,
+    };
+    let (step_ns, dt) = match ticks {
+        Some(t) if !restarted => (
+            t as i64 * 100_000,
+            t as f64 / steps as f64 / f64::from(TICKS_PER_S),
+        ),
+        _ => ((steps as f64 / rate * 1e9).round() as i64, 1.0 / rate),
+    };
+    let t_ns = last.t_ns.checked_add(step_ns)?;
+    Some((last.seq.wrapping_add(steps), t_ns, dt, steps - 1))
 }

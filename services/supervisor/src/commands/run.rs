@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use clap::{Args, ValueEnum};
 
 use crate::launch;
-use crate::run::{RunOptions, StoredRun, prepare_output, read_plan, read_resume};
+use crate::run::{OutputLock, RunOptions, StoredRun, prepare_output, read_plan, read_resume};
 
 /// Examples shown after `ins run --help`.
 pub const EXAMPLES: &str = "\
@@ -24,10 +24,17 @@ Examples:
   ins run --udp 0.0.0.0:16000 --protocol xsens --stop-after 600 --out out/
                                             MTData2 frames over UDP, for 10 min of sensor time
 
-Exit status: 0 on success; 1 with a message saying what is wrong (set-up, bad input, a fault,
-an interruption); 2 bad arguments; 3 the run completed but IMU samples were lost on the way
-(the summary says how many and where). A live run ends on SIGINT/SIGTERM or --stop-after with
-its outputs written: 0, or 3 when samples were missing (the sensor's gaps included).";
+Exit status: 0 on success; 1 with a message saying what is wrong (set-up, a fault, an
+interruption; an output folder that cannot be created or written, or that another run holds,
+is refused before anything starts); 2 bad arguments; 3 the run completed but something was
+lost on the way: IMU samples (the solution has gaps), or messages of its recording (missed, or
+dropped at record_queue_bytes with record_overflow = \"drop\": the recording cannot replay the
+run exactly); the summary says how many and where; 4 the input stopped on an error (the rows
+before it are written); 5 an output could not be written (a full disk, a write error on
+solution.csv, summary.json, the recording or the state): the run stopped, the message names the
+file and the error, and `ins run --resume DIR` continues it once there is space again. A live
+run ends on SIGINT/SIGTERM or --stop-after with its outputs written: 0, or 3 when samples were
+missing (the sensor's gaps included).";
 
 /// Replay file formats.
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -315,7 +322,8 @@ pub fn run(command: RunCommand) -> Result<(), crate::Failure> {
         }),
         resume: None,
     };
-    let result = start(&plan, &opts);
+    // The folder stays locked until the report is written too.
+    let (_lock, result) = start_locked(&plan, &opts);
     if report
         && let Some(dir) = &plan.output_dir
         && dir.join("solution.csv").is_file()
@@ -365,15 +373,34 @@ fn resume(dir: &Path) -> Result<(), crate::Failure> {
 
 /// Runs a checked plan (the pipeline, or in this process) and maps the outcome to a failure.
 pub fn start(plan: &crate::launch::LaunchPlan, opts: &RunOptions) -> Result<(), crate::Failure> {
+    start_locked(plan, opts).1
+}
+
+/// [`start`], returning also the lock on the output folder (held until it is dropped).
+fn start_locked(
+    plan: &crate::launch::LaunchPlan,
+    opts: &RunOptions,
+) -> (Option<OutputLock>, Result<(), crate::Failure>) {
     // The launch file's `log_format` for the supervisor too; lines keep a progress bar whole.
     ins_runtime::logging::init_logging_to(
         plan.runtime.log_format,
         "warn",
         crate::progress::LogWriter,
     );
-    if let Some(dir) = &plan.output_dir {
-        prepare_output(dir).map_err(|e| e.to_string())?;
+    // A file-size limit (RLIMIT_FSIZE) then fails a write with EFBIG, reported like a full
+    // disk, instead of killing the process with SIGXFSZ; the stages inherit it.
+    // SAFETY: setting a signal's disposition to "ignore" before any thread relies on it.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
     }
+    let lock = match plan.output_dir.as_deref().map(prepare_output).transpose() {
+        Ok(lock) => lock,
+        Err(e) => return (None, Err(e.to_string().into())),
+    };
+    (lock, run_plan(plan, opts))
+}
+
+fn run_plan(plan: &crate::launch::LaunchPlan, opts: &RunOptions) -> Result<(), crate::Failure> {
     if opts.in_process
         && (plan.record.is_some() || matches!(plan.source, launch::SourcePlan::Recording { .. }))
     {
@@ -390,8 +417,10 @@ pub fn start(plan: &crate::launch::LaunchPlan, opts: &RunOptions) -> Result<(), 
     };
     result.map(|_| ()).map_err(|e| {
         let status = match e {
-            crate::run::RunFailure::Lost { .. } => crate::EXIT_LOST,
+            crate::run::RunFailure::Lost { .. }
+            | crate::run::RunFailure::RecordingIncomplete(_) => crate::EXIT_LOST,
             crate::run::RunFailure::Input(_) => crate::EXIT_INPUT,
+            crate::run::RunFailure::Output(_) => crate::EXIT_OUTPUT,
             _ => 1,
         };
         crate::Failure {

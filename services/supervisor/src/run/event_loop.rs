@@ -218,6 +218,7 @@ impl<'a> Supervisor<'a> {
     /// One wake-up of the event loop.
     pub fn step(&mut self, ports: &Ports) -> Result<Flow, BoxError> {
         self.commander.update_connections();
+        self.record_commands();
         // Checkpoints first: a stage publishes its checkpoint before the report that follows,
         // so the newest one is kept before anything depends on it.
         while let Some(cp) = ports.checkpoints.receive()? {
@@ -254,6 +255,10 @@ impl<'a> Supervisor<'a> {
         }
         while let Some(hs) = ports.health.receive()? {
             self.on_health(hs);
+        }
+        if let Some(e) = self.tap.as_ref().and_then(|t| t.failure()) {
+            // The recording cannot be written (a full disk): the run stops.
+            self.write_error.get_or_insert(e);
         }
         // The rest is housekeeping: a few times in a heartbeat period is enough, and it costs
         // system calls a wake-up per sample would pay for nothing.
@@ -311,8 +316,12 @@ impl<'a> Supervisor<'a> {
         }
     }
 
-    /// Persists the newest complete cut, about once a second (with an output folder).
+    /// Persists the newest complete cut, about once a second (with an output folder). Not
+    /// after a write error: a later cut may count rows the file does not hold.
     fn persist(&mut self) {
+        if self.write_error.is_some() {
+            return;
+        }
         let Some(cuts) = self.cuts.as_mut() else {
             return;
         };
@@ -333,14 +342,45 @@ impl<'a> Supervisor<'a> {
                 .collect()
         };
         let writer = &mut self.writer;
-        if let Err(e) = cuts.maybe_persist(active, || writer.sync()) {
-            self.write_error.get_or_insert(format!("state/: {e}"));
+        let solution = self
+            .plan
+            .output_dir
+            .as_ref()
+            .map(|d| d.join("solution.csv"));
+        let sync = || {
+            writer.sync().map_err(|e| match &solution {
+                Some(p) => std::io::Error::new(e.kind(), format!("{}: {e}", p.display())),
+                None => e,
+            })
+        };
+        if let Err(e) = cuts.maybe_persist(active, sync) {
+            self.write_error
+                .get_or_insert(format!("persisting the cut: {e}"));
         }
+    }
+
+    /// The mode commands issued since the last wake-up, to the recording (if any).
+    fn record_commands(&mut self) {
+        let issued = self.commander.take_issued();
+        if let Some(t) = self.tap.as_mut() {
+            for c in &issued {
+                t.command(c);
+            }
+        }
+    }
+
+    /// The first error writing `solution.csv`: it ends the run (see [`Self::decide_end`]).
+    fn solution_failed(&mut self, e: &std::io::Error) {
+        let file = match &self.plan.output_dir {
+            Some(d) => d.join("solution.csv").display().to_string(),
+            None => "solution.csv".to_string(),
+        };
+        self.write_error.get_or_insert(format!("{file}: {e}"));
     }
 
     /// The supervisor's state after the row of cut sample `next_seq − 1`.
     fn take_snapshot(&mut self, ports: &Ports, next_seq: u64) {
-        if self.cuts.is_none() {
+        if self.cuts.is_none() || self.write_error.is_some() {
             return;
         }
         let snap = Snapshot {
@@ -436,6 +476,11 @@ impl<'a> Supervisor<'a> {
         }
     }
 
+    /// The sample the last persisted cut resumes at, if one was persisted.
+    pub fn resumable_from(&self) -> Option<u64> {
+        self.cuts.as_ref().and_then(CutStore::persisted)
+    }
+
     /// Marks the persisted state complete, once the run has ended without a fault.
     pub fn mark_complete(&mut self) {
         if let Some(c) = &self.cuts
@@ -479,7 +524,7 @@ impl<'a> Supervisor<'a> {
         self.accounting.reflect(r.header.imu_seq);
         let rows = self.writer.rows();
         if let Err(e) = self.writer.push(alignment_row(&r, self.plan.site)) {
-            self.write_error = Some(e.to_string());
+            self.solution_failed(&e);
         }
         if let Some(t) = self.tap.as_mut() {
             t.alignment(&r, self.writer.rows() > rows);
@@ -552,7 +597,7 @@ impl<'a> Supervisor<'a> {
         self.navigation.first.get_or_insert(n);
         let rows = self.writer.rows();
         if let Err(e) = self.writer.push(nav_row(&n)) {
-            self.write_error = Some(e.to_string());
+            self.solution_failed(&e);
         }
         if let Some(t) = self.tap.as_mut() {
             t.navigation(&n, self.writer.rows() > rows);
@@ -670,11 +715,7 @@ impl<'a> Supervisor<'a> {
             .on_status(&hs, self.navigation.done, self.fault.is_some());
         for r in reactions {
             match r {
-                Reaction::Fault { reason, from_seq } => {
-                    self.fault = Some(reason);
-                    let cmd = self.commander.command(Mode::Fault, from_seq, None);
-                    self.last_command = Some(cmd);
-                }
+                Reaction::Warn(text) => crate::say!("ins: warning: {text}"),
                 Reaction::Kill(id, pid) => {
                     // Only the process the health stage judged: a successor that has not sent
                     // its first heartbeat yet is not its stale predecessor.
@@ -731,7 +772,16 @@ impl<'a> Supervisor<'a> {
                         ),
                         None if !success => {
                             crate::say!("ins: stage {name} ended ({status})");
-                            if name != "driver" && self.fault.is_none() && !run_ending {
+                            // A driver's input error ends the run through its error report
+                            // (exit 4); any other death not restarted is a fault.
+                            let input_error = name == "driver"
+                                && status
+                                    .strip_prefix("exit ")
+                                    .and_then(|c| c.parse::<i32>().ok())
+                                    .is_some_and(|c| {
+                                        crate::process::DRIVER_INPUT_ERRORS.contains(&c)
+                                    });
+                            if !input_error && self.fault.is_none() && !run_ending {
                                 self.fault = Some(format!(
                                     "stage {name} failed ({status}) and is not restarted"
                                 ));
@@ -821,7 +871,9 @@ impl<'a> Supervisor<'a> {
             ));
             return Flow::Finish;
         }
-        if self.fault.is_some() {
+        if self.fault.is_some() || self.write_error.is_some() {
+            // A fault, or an output that cannot be written (a full disk): the run stops here,
+            // resumable from its last persisted cut.
             return Flow::Finish;
         }
         if data_done {
@@ -868,9 +920,10 @@ impl<'a> Supervisor<'a> {
             j.finish();
         }
         let _ = ins_runtime::cleanup::cleanup_dead_nodes(self.domain);
+        self.record_commands();
         let rows = self.writer.rows();
         if let Err(e) = self.writer.finish() {
-            self.write_error = Some(e.to_string());
+            self.solution_failed(&e);
         }
         if let Some(t) = self.tap.as_mut() {
             t.finished(self.writer.rows() > rows);

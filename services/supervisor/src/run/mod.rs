@@ -7,11 +7,11 @@
 //! summary.
 
 mod event_loop;
+mod out_dir;
 mod persist;
 mod ports;
 mod stage_args;
 
-use std::path::PathBuf;
 use std::time::Duration;
 
 use ins_messages::{Mode, StageState};
@@ -26,6 +26,7 @@ use crate::process::Children;
 use crate::summary::{print_summary, summary_json};
 pub use event_loop::Carried;
 use event_loop::Supervisor;
+pub use out_dir::{OutputLock, prepare_output};
 pub use persist::{ResumeState, StoredRun, read_plan, read_resume};
 use ports::Ports;
 pub use stage_args::stage_args;
@@ -62,6 +63,14 @@ pub enum RunFailure {
     /// Interrupted by SIGINT/SIGTERM.
     #[error("interrupted; outputs so far were written")]
     Interrupted,
+    /// An output could not be written (a full disk, a write error) and the run stopped: the
+    /// message names the file, the error and how to continue (exit status 5).
+    #[error("cannot write the outputs: {0}")]
+    Output(String),
+    /// The run completed and its solution is whole, but its recording is not: inputs the
+    /// recorder missed or dropped at its queue's bound (exit status 3).
+    #[error("{0}")]
+    RecordingIncomplete(String),
     /// The run completed, but samples were lost on the way (exit status 3).
     #[error(
         "{lost} of {read} IMU samples were lost on the way (see the summary for where); the \
@@ -107,7 +116,14 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     let ports = Ports::open(plan, &domain)?;
     let aligning = opts.initial_attitude.is_none();
     let mut commander = Commander::new(&ports.mode, plan.site);
-    let resume = resume_inputs(plan, opts)?;
+    let resume = match resume_inputs(plan, opts) {
+        Ok(r) => r,
+        Err(e) => {
+            drop(ports);
+            remove_domain(&domain);
+            return Err(e);
+        }
+    };
     let navigate = match &resume {
         // The commands in force are published again from the snapshot.
         Some(_) => navigate_command(&mut commander, opts, false),
@@ -122,7 +138,15 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     let error_report = crate::live::error_report_path(&plan.runtime.domain);
     // An earlier run's report of the same domain name is not this run's.
     let _ = std::fs::remove_file(&error_report);
-    let recording = crate::recording::start(plan, &domain, opts)?;
+    let recording = match crate::recording::start(plan, &domain, opts) {
+        Ok(r) => r,
+        Err(e) => {
+            // Nothing started: the domain goes with the ports.
+            drop(ports);
+            remove_domain(&domain);
+            return Err(e);
+        }
+    };
     let mut children = start_stages(plan, aligning, resume.as_ref().map(|r| &r.restore))?;
     mark("stages started");
     let simulated = matches!(plan.source, SourcePlan::Sim { .. });
@@ -159,7 +183,7 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     ports.stage.set_state(StageState::Ready);
     mark("connected");
     let mut sup = Supervisor::new(plan, &domain, commander, children, writer, keeper, navigate);
-    sup.tap = recording.as_ref().map(|r| r.tap());
+    sup.tap = recording.as_ref().and_then(|r| r.tap());
     if let Some(r) = &resume {
         sup.apply(&r.snapshot, &ports);
         eprintln!(
@@ -206,12 +230,7 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
     {
         sup.write_error.get_or_insert(e);
     }
-    if let Some(dir) = &plan.output_dir {
-        let text = serde_json::to_string_pretty(&summary).unwrap_or_default();
-        if let Err(e) = std::fs::write(dir.join("summary.json"), text + "\n") {
-            sup.write_error = Some(format!("summary.json: {e}"));
-        }
-    }
+    write_summary(&mut sup, plan, &mut summary);
     print_summary(&summary);
     if aligning && !sup.aligned() && sup.fault.is_none() && !interrupted {
         eprintln!(
@@ -220,8 +239,11 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
             sup.mode().name()
         );
     }
-    let result = outcome(&sup, interrupted, &summary);
-    if result.is_ok() || matches!(result, Err(RunFailure::Lost { .. })) {
+    let result = outcome(&sup, interrupted, &summary, plan);
+    if matches!(
+        result,
+        Ok(()) | Err(RunFailure::Lost { .. } | RunFailure::RecordingIncomplete(_))
+    ) {
         sup.mark_complete();
     }
     drop(sup);
@@ -382,14 +404,69 @@ fn open_writer(
     .map_err(|e| RunFailure::Setup(format!("cannot write solution.csv: {e}")))
 }
 
+/// Writes `summary.json` (with the output error that stopped the run, if any); an error
+/// writing it is the run's output error.
+fn write_summary(sup: &mut Supervisor, plan: &LaunchPlan, summary: &mut serde_json::Value) {
+    if let (Some(e), Some(obj)) = (&sup.write_error, summary.as_object_mut()) {
+        obj.insert("output_error".into(), e.clone().into());
+    }
+    if let Some(dir) = &plan.output_dir {
+        let text = serde_json::to_string_pretty(summary).unwrap_or_default();
+        let path = dir.join("summary.json");
+        if let Err(e) = write_durably(&path, text + "\n") {
+            sup.write_error
+                .get_or_insert(format!("{}: {e}", path.display()));
+        }
+    }
+}
+
+/// Writes `path` and makes it durable: a full disk shows as an error here, not later.
+fn write_durably(path: &std::path::Path, text: String) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut f = std::fs::File::create(path)?;
+    f.write_all(text.as_bytes())?;
+    f.sync_data()
+}
+
+/// The message of a run stopped by an output error: what failed, and how to continue it.
+fn output_failure(e: &str, plan: &LaunchPlan, resumable_from: Option<u64>) -> RunFailure {
+    let next = match (&plan.output_dir, resumable_from) {
+        (Some(dir), Some(seq)) => format!(
+            "the run stopped; once there is space again, `ins run --resume {}` continues it \
+             from sample {seq}",
+            dir.display()
+        ),
+        (Some(_), None) => "the run stopped before a cut was persisted: run it again".into(),
+        (None, _) => "the run stopped (without --out it cannot be resumed: run it again)".into(),
+    };
+    RunFailure::Output(format!("{e}; {next}"))
+}
+
+/// Why a recording is not the whole run (inputs missed or dropped), if it is not.
+fn recording_incomplete(summary: &serde_json::Value) -> Option<String> {
+    let rec = summary.get("recording")?;
+    let missed = rec["missed"].as_u64().unwrap_or(0);
+    let dropped = rec["dropped"].as_u64().unwrap_or(0);
+    if missed == 0 && dropped == 0 {
+        return None;
+    }
+    Some(format!(
+        "the recording {} is incomplete ({missed} input sample(s) missed, {dropped} message(s) \
+         dropped at its queue's bound): it cannot replay this run exactly; the solution itself \
+         is complete (see summary.json, recording)",
+        rec["file"].as_str().unwrap_or("")
+    ))
+}
+
 /// The run's result once the summary is out.
 fn outcome(
     sup: &Supervisor,
     interrupted: bool,
     summary: &serde_json::Value,
+    plan: &LaunchPlan,
 ) -> Result<(), RunFailure> {
     if let Some(e) = &sup.write_error {
-        return Err(RunFailure::Fault(format!("cannot write the outputs: {e}")));
+        return Err(output_failure(e, plan, sup.resumable_from()));
     }
     if interrupted {
         return Err(RunFailure::Interrupted);
@@ -400,14 +477,6 @@ fn outcome(
     if let Some(e) = summary.get("input_error").filter(|v| !v.is_null()) {
         return Err(RunFailure::Input(crate::summary::input_error_line(e)));
     }
-    if let Some(d) = sup.children.get("driver")
-        && d.last_success == Some(false)
-    {
-        return Err(RunFailure::Fault(format!(
-            "the driver failed ({}); the samples before it were processed",
-            d.last_exit.clone().unwrap_or_default()
-        )));
-    }
     let lost = summary["samples"]["lost"].as_u64().unwrap_or(0);
     if lost > 0 {
         return Err(RunFailure::Lost {
@@ -415,11 +484,8 @@ fn outcome(
             read: summary["samples"]["read"].as_u64().unwrap_or(0),
         });
     }
+    if let Some(why) = recording_incomplete(summary) {
+        return Err(RunFailure::RecordingIncomplete(why));
+    }
     Ok(())
-}
-
-/// The output directory is created if needed.
-pub fn prepare_output(dir: &PathBuf) -> Result<(), RunFailure> {
-    std::fs::create_dir_all(dir)
-        .map_err(|e| RunFailure::Setup(format!("cannot create {}: {e}", dir.display())))
 }

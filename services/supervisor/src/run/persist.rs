@@ -209,7 +209,7 @@ impl CutStore {
 
     /// Persists the newest complete cut if the last one is a second old. `active(next)`: the
     /// stages that must have checkpointed the cut resuming at `next`; `sync` makes the
-    /// solution durable first.
+    /// solution durable first (its error names the file).
     pub fn maybe_persist(
         &mut self,
         active: impl Fn(u64) -> Vec<String>,
@@ -234,7 +234,7 @@ impl CutStore {
         if self.persisted == Some(snap.next_seq) {
             return Ok(());
         }
-        sync().map_err(|e| format!("solution.csv: {e}"))?;
+        sync().map_err(|e| e.to_string())?;
         let checkpoints = active(snap.next_seq)
             .into_iter()
             .filter_map(|name| {
@@ -264,6 +264,11 @@ impl CutStore {
             }
         }
         Ok(())
+    }
+
+    /// The sample the last persisted cut resumes at (`ins run --resume`), if one was.
+    pub fn persisted(&self) -> Option<u64> {
+        self.persisted
     }
 
     /// Marks the run complete: `--resume` has nothing to do.

@@ -86,6 +86,11 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
                 SourcePlan::Live(live) => {
                     let report = crate::live::report_path(&rt.domain);
                     a.extend(crate::live::driver_args(live, &report));
+                    // A silence the health stage finds is a pause the driver says.
+                    a.extend([
+                        "--paused-after-ms".into(),
+                        plan.mode_plan.imu_stopped_ms.to_string(),
+                    ]);
                 }
             }
             if let Some(b) = &plan.baro {
@@ -126,6 +131,10 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
             if plan.speed.is_none() && !plan.source.is_live() {
                 // As fast as possible, samples wait in the queues by design.
                 a.extend(["--latency-limit-ms".into(), "0".into()]);
+            }
+            if plan.source.is_live() {
+                // A live sensor that stops is waited for (degraded), not a fault.
+                a.push("--live-source".into());
             }
         }
         _ => {}
