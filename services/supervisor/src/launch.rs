@@ -194,8 +194,8 @@ pub struct RawModePlan {
     /// What to do when a phase reaches `max_s` without converging: `"continue"` (go on, flag
     /// it) or `"fault"`.
     pub on_timeout: String,
-    /// A solution is a fault when the health stage reports the IMU stream stopped for this
-    /// long [ms].
+    /// The health stage reports the IMU stream stopped (said, and waited for) after this
+    /// long [ms]; a live sensor's that stops this long has paused (degraded): the run waits.
     pub imu_stopped_ms: u64,
     /// Where the heading comes from: `"gyrocompass"` (coarse → fine leveling →
     /// gyrocompassing), `"gnss"` (coarse leveling → heading from GNSS motion: a unit that
@@ -304,6 +304,13 @@ pub struct RawOutput {
     pub dir: Option<PathBuf>,
     /// Record the run to this MCAP file (`ins run --record`; replay it with `ins replay`).
     pub record: Option<PathBuf>,
+    /// Bound of the recorder's queue [bytes] (default 67108864, 64 MiB; at least 1). Example:
+    /// `record_queue_bytes = 16777216`.
+    pub record_queue_bytes: Option<u64>,
+    /// At the queue's bound: `"hold"` (default; the recorder waits for the disk and holds the
+    /// lossless driver back: nothing is lost) or `"drop"` (drop and count: the run is never
+    /// held, but a recording that dropped cannot replay the run exactly, exit status 3).
+    pub record_overflow: Option<String>,
 }
 
 /// Restart policy of a stage.
@@ -477,6 +484,8 @@ pub struct LaunchPlan {
     pub record: Option<PathBuf>,
     /// GNSS/INS aiding (`[aiding]`).
     pub aiding: Option<AidingPlan>,
+    /// The recorder's queue: its bound and what happens at it.
+    pub record_queue: ins_recording::QueueLimit,
 }
 
 impl LaunchPlan {
@@ -533,8 +542,20 @@ pub fn load_text(
     base: &Path,
     overrides: &[String],
 ) -> Result<LaunchPlan, ConfigError> {
-    let text = apply_overrides(text, origin, overrides)?;
-    let raw: RawLaunch = parse_toml(&text, origin)?;
+    let rewritten = apply_overrides(text, origin, overrides)?;
+    let raw: RawLaunch = parse_toml(&rewritten, origin).map_err(|e| {
+        if overrides.is_empty() {
+            return e;
+        }
+        // With overrides the text parsed is rewritten (`toml::to_string` orders it anew), so
+        // its line numbers are not the file's: the line is the file's own when the file alone
+        // has the same problem, else there is none (the key still names the place).
+        let line = parse_toml::<RawLaunch>(text, origin)
+            .err()
+            .filter(|alone| alone.key == e.key && alone.reason == e.reason)
+            .and_then(|alone| alone.line);
+        ConfigError { line, ..e }
+    })?;
     validate(raw, origin, base)
 }
 
@@ -630,6 +651,7 @@ fn validate(raw: RawLaunch, origin: &str, base: &Path) -> Result<LaunchPlan, Con
     };
     crate::launch_aiding::check_heading(&mode_plan, aiding.as_ref(), &raw, origin)?;
     let stages = validate_stages(&raw.stages, origin, base, aiding.is_some())?;
+    let record_queue = validate_record_queue(&raw.output, origin)?;
     Ok(LaunchPlan {
         origin: origin.to_string(),
         runtime,
@@ -642,7 +664,36 @@ fn validate(raw: RawLaunch, origin: &str, base: &Path) -> Result<LaunchPlan, Con
         output_dir: raw.output.dir.map(|d| resolve(&d)),
         record: raw.output.record.map(|d| resolve(&d)),
         aiding,
+        record_queue,
     })
+}
+
+/// `output.record_queue_bytes` and `output.record_overflow`.
+fn validate_record_queue(
+    o: &RawOutput,
+    origin: &str,
+) -> Result<ins_recording::QueueLimit, ConfigError> {
+    use ins_recording::{DEFAULT_QUEUE_BYTES, Overflow, QueueLimit};
+    let bytes = o.record_queue_bytes.unwrap_or(DEFAULT_QUEUE_BYTES);
+    if bytes == 0 {
+        return Err(ConfigError::invalid(
+            origin,
+            "output.record_queue_bytes",
+            "0 bytes: the queue needs at least 1 (an entry is always taken into an empty queue)",
+        ));
+    }
+    let overflow = match o.record_overflow.as_deref() {
+        None | Some("hold") => Overflow::Hold,
+        Some("drop") => Overflow::Drop,
+        Some(other) => {
+            return Err(ConfigError::invalid(
+                origin,
+                "output.record_overflow",
+                format!("unknown value {other:?}: use \"hold\" or \"drop\""),
+            ));
+        }
+    };
+    Ok(QueueLimit { bytes, overflow })
 }
 
 /// A path of the launch file: absolute, or relative to the launch file's folder.

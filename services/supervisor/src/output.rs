@@ -178,14 +178,10 @@ fn mode_name(name: &str) -> &'static str {
 }
 
 impl SolutionWriter {
-    /// Writes to `path` (None: counts rows only).
+    /// Writes to `path` (None: counts rows only), the plain columns.
+    #[cfg(test)]
     pub fn create(path: Option<&Path>) -> std::io::Result<Self> {
-        Self::create_with(path, false)
-    }
-
-    /// Writes to `path`, with the [`STATUS_COLUMN`] if `status` (a live run).
-    pub fn create_with(path: Option<&Path>, status: bool) -> std::io::Result<Self> {
-        Self::create_columns(path, status, false)
+        Self::create_columns(path, false, false)
     }
 
     /// Writes to `path`, with the [`STATUS_COLUMN`] if `status` (a live run) and the
@@ -459,7 +455,7 @@ mod tests {
     fn a_live_file_says_what_affected_the_solutions_since_the_last_row() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("s.csv");
-        let mut w = SolutionWriter::create_with(Some(&path), true).unwrap();
+        let mut w = SolutionWriter::create_columns(Some(&path), true, false).unwrap();
         for k in 1..=40u64 {
             let mut r = row(k, k as i64 * 10_000_000);
             // A bridged gap between two rows of the grid.
