@@ -468,6 +468,12 @@ pub const GNSS_HAS_VERTICAL_VELOCITY: u32 = 2;
 pub const GNSS_HAS_SIGMA: u32 = 4;
 /// GNSS fix flag: `sigma_vel_enu` holds the receiver's velocity σ.
 pub const GNSS_HAS_VELOCITY_SIGMA: u32 = 8;
+/// GNSS sample flag: not a fix but a progress mark. It says that no fix comes before the IMU
+/// sample `header.imu_seq` other than those published already, so that a consumer that
+/// waits for the fixes of a sample need not wait for the next fix through an outage. The
+/// driver publishes one when a sample starts a new quarter second of sensor time and no fix
+/// came before it.
+pub const GNSS_MARK: u32 = 16;
 
 /// GNSS fix quality (the `quality` field): unknown or other.
 pub const GNSS_QUALITY_OTHER: u32 = 0;
@@ -679,13 +685,13 @@ impl Heartbeat {
 }
 
 /// Capacity of [`Checkpoint::data`] in bytes.
-pub const CHECKPOINT_BYTES: usize = 16 * 32 * 32;
+pub const CHECKPOINT_BYTES: usize = 32 * 32 * 32;
 
 wire_type! {
     /// A stage's whole state after one IMU sample, serialized (bincode), so that a restarted
     /// stage resumes exactly there. The supervisor keeps the latest one of every stage and
     /// hands it to the successor (README "Recovery").
-    pub struct Checkpoint as "ins::Checkpoint/v1" {
+    pub struct Checkpoint as "ins::Checkpoint/v2" {
         /// Header; `imu_seq` is the first sample *not* covered (the one to resume at),
         /// `sensor_time_ns` the time of the last one covered.
         pub header: Header,
@@ -696,7 +702,7 @@ wire_type! {
         /// Version of the stage's state format.
         pub format: u32,
         /// The serialized state, `len` bytes.
-        pub data: [[[u8; 32]; 32]; 16],
+        pub data: [[[u8; 32]; 32]; 32],
     }
 }
 

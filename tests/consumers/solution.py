@@ -53,7 +53,7 @@ class Header(ctypes.Structure):
 
 
 class NavSolution(ctypes.Structure):
-    """`ins::NavSolution/v1`: the navigation solution (angles in rad, ENU, metres)."""
+    """`ins::NavSolution/v2`: the navigation solution (angles in rad, ENU, metres)."""
 
     _fields_ = [
         ("header", Header),
@@ -69,12 +69,17 @@ class NavSolution(ctypes.Structure):
         ("state_len", ctypes.c_uint32),
         ("state_version", ctypes.c_uint32),
         ("state", (ctypes.c_double * 8) * 8),
+        ("sigma_enu", ctypes.c_double * 3),
+        ("sigma_heading", ctypes.c_double),
+        ("aiding", ctypes.c_uint32),
+        ("reserved", ctypes.c_uint32),
+        ("coasting_s", ctypes.c_double),
     ]
 
     @staticmethod
     def type_name():
         # The pinned iceoryx2 type name of the Rust side (`#[type_name(...)]`).
-        return "ins::NavSolution/v1"
+        return "ins::NavSolution/v2"
 
 
 # ---- the layout fingerprint of messages/src/layout.rs ----

@@ -296,6 +296,9 @@ impl AidingLogic {
             }
             self.fixes.pop_front();
             self.gnss_consumed = Some(f.header.stream_seq);
+            if f.flags & ins_messages::GNSS_MARK != 0 {
+                continue;
+            }
             self.counts.fixes += 1;
             if let Some(run) = self.running.as_mut() {
                 run.core.push_fix(&epoch(&f), true);
@@ -321,11 +324,9 @@ impl AidingLogic {
             let (_, c) = run.published.pop_front().expect("front");
             run.compensation.accumulate(&c);
         }
-        let (dtheta, dv) = run.compensation.compensate(
-            &Vector3::from(imu.dtheta),
-            &Vector3::from(imu.dv),
-            imu.dt,
-        );
+        let (dtheta, dv) =
+            run.compensation
+                .compensate(&Vector3::from(imu.dtheta), &Vector3::from(imu.dv), imu.dt);
         let nav = NavPoint {
             t: t_k,
             imu_seq: k,
@@ -457,10 +458,17 @@ fn aligned_start(
     let or = |v: f64, d: f64| if v > 0.0 { v } else { d };
     let init = config.filter.initial;
     let pick = |given: [f64; 3], default: [f64; 3]| {
-        [or(given[0], default[0]), or(given[1], default[1]), or(given[2], default[2])]
+        [
+            or(given[0], default[0]),
+            or(given[1], default[1]),
+            or(given[2], default[2]),
+        ]
     };
     let e = ins_navmath::Euler::from_quat(&q);
-    let g = config.filter.ellipsoid.normal_gravity(cmd.position[0], cmd.position[2]);
+    let g = config
+        .filter
+        .ellipsoid
+        .normal_gravity(cmd.position[0], cmd.position[2]);
     let f_mean = q.inverse() * Vector3::new(0.0, 0.0, g);
     let noise = config.filter.noise;
     crate::drive::align::AlignedStart {
@@ -479,7 +487,10 @@ fn aligned_start(
         sigma: crate::drive::align::StartSigmas {
             position_enu: pick(cmd.sigma_position, init.position_enu),
             velocity_enu: pick(cmd.sigma_velocity, init.velocity_enu),
-            tilt: or(cmd.sigma_attitude[0].max(cmd.sigma_attitude[1]), init.attitude_enu[0]),
+            tilt: or(
+                cmd.sigma_attitude[0].max(cmd.sigma_attitude[1]),
+                init.attitude_enu[0],
+            ),
             heading: or(cmd.sigma_attitude[2], init.attitude_enu[2]),
             gyro_bias: or(cmd.sigma_sensor[0], noise.gyro_bias_initial),
             accel_bias_vertical: or(cmd.sigma_sensor[1], noise.accel_bias_initial),

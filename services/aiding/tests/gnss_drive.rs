@@ -231,3 +231,29 @@ fn the_run_is_deterministic_and_cheap() {
     // against a return of the dense path (35 µs) with room for a loaded, shared machine.
     assert!(per_sample < 25.0, "{per_sample} µs per sample");
 }
+
+/// The aiding stage's whole state (what its checkpoint carries) stays well inside one
+/// checkpoint payload over the whole drive: every buffer in it is bounded.
+#[test]
+fn the_aiding_state_fits_a_checkpoint_over_the_whole_drive() {
+    let d = drive();
+    let mut run = DriveRun::new(DriveConfig::consumer_car()).expect("config");
+    let mut feed = ins_aiding::drive::GnssFeed::new(&d.gnss);
+    let bincode_config = bincode::config::standard();
+    let mut largest = 0usize;
+    for (i, s) in d.imu.iter().enumerate() {
+        let fixes = feed.up_to(s.t_ns);
+        run.step(s, fixes).expect("step");
+        if let Some(stage) = run.aiding().filter(|_| i % 500 == 0) {
+            let bytes = bincode::serde::encode_to_vec(stage, bincode_config).expect("encode");
+            largest = largest.max(bytes.len());
+        }
+    }
+    eprintln!("largest aiding state {largest} B");
+    assert!(largest > 0);
+    assert!(
+        largest + 4096 < ins_messages::CHECKPOINT_BYTES,
+        "the aiding state takes {largest} B of a {} B checkpoint",
+        ins_messages::CHECKPOINT_BYTES
+    );
+}

@@ -191,7 +191,14 @@ impl GnssHeadingAligner {
             sigma_sensor: [start.sigma.gyro_bias, start.sigma.accel_bias_vertical],
             rest: {
                 let l = &start.leveling;
-                [l.roll, l.pitch, l.heading, l.f_mean[0], l.f_mean[1], l.f_mean[2]]
+                [
+                    l.roll,
+                    l.pitch,
+                    l.heading,
+                    l.f_mean[0],
+                    l.f_mean[1],
+                    l.f_mean[2],
+                ]
             },
         };
         self.nav = Some((start, *strapdown.state(), aligned));
@@ -226,7 +233,8 @@ impl FineAligner for GnssHeadingAligner {
                 }
             }
             None => {
-                let fixes: Vec<GnssEpoch> = self.pending.drain(..).map(|f| Self::epoch(&f)).collect();
+                let fixes: Vec<GnssEpoch> =
+                    self.pending.drain(..).map(|f| Self::epoch(&f)).collect();
                 let sample = ImuSample {
                     seq: s.seq,
                     t_ns: s.t_ns,

@@ -36,8 +36,8 @@
 mod common;
 mod detector;
 
-mod kalman;
 pub mod gnss_heading;
+mod kalman;
 pub mod logic;
 mod loops;
 pub mod process;
@@ -51,9 +51,9 @@ use nalgebra::UnitQuaternion;
 
 pub use common::{coarse_attitude, naive_average_attitude};
 pub use detector::MotionThresholds;
+pub use gnss_heading::{GnssHeadingAligner, HeadingFix};
 pub use kalman::KalmanAligner;
 pub use loops::{LoopAligner, loop_gains};
-pub use gnss_heading::{GnssHeadingAligner, HeadingFix};
 
 /// Latitude beyond which gyrocompassing is flagged degraded [rad] (80°).
 pub const DEGRADED_LATITUDE: f64 = 80.0 * std::f64::consts::PI / 180.0;

@@ -285,6 +285,9 @@ impl AlignmentLogic {
             self.gnss_ended = true;
             return;
         }
+        if fix.flags & ins_messages::GNSS_MARK != 0 {
+            return;
+        }
         let has = |flag: u32| fix.flags & flag != 0;
         let quality = match fix.quality {
             ins_messages::GNSS_QUALITY_FIXED => ins_aiding::GnssQuality::Fixed,

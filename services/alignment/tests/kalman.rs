@@ -213,7 +213,7 @@ fn kalman_is_chosen_by_name_and_follows_the_phase_protocol() {
             match r.phase {
                 Phase::CoarseLeveling => a.command_phase(Phase::FineLeveling).unwrap(),
                 Phase::FineLeveling => a.command_phase(Phase::Gyrocompassing).unwrap(),
-                Phase::Gyrocompassing => {}
+                Phase::Gyrocompassing | Phase::GnssHeading => {}
             }
         }
     }

@@ -28,6 +28,7 @@
 
 use std::collections::VecDeque;
 
+use ins_aiding::ImuCompensation;
 use ins_messages::{
     AttitudeSample, CorrectedImu, HEADER_CUT, HEADER_END_OF_STREAM, HEADER_GAP_BRIDGED,
     HEADER_STREAM_ERROR, Header, IMU_GAP_BEFORE, IMU_INVALID, Mode, ModeCommand, NavSolution,
@@ -36,7 +37,6 @@ use ins_navmath::{
     AttitudeState, AttitudeUpdate, FrameRatePredictor, NavigationState, NavigationUpdate,
     StrapdownConfig,
 };
-use ins_aiding::ImuCompensation;
 pub use ins_stagekit::StageError;
 use ins_stagekit::aiding::CorrectionQueue;
 use ins_stagekit::{NavigateStart as Start, is_cut};

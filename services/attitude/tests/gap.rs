@@ -33,6 +33,7 @@ fn command(traj: &impl Trajectory) -> ModeCommand {
         q_bn: [st.q_bn.w, st.q_bn.i, st.q_bn.j, st.q_bn.k],
         position: [st.lat, st.lon, st.h],
         vel_enu: st.v_enu.into(),
+        ..ModeCommand::default()
     }
 }
 

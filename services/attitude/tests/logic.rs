@@ -39,6 +39,7 @@ fn command(start: u64) -> ModeCommand {
         q_bn: [st.q_bn.w, st.q_bn.i, st.q_bn.j, st.q_bn.k],
         position: [st.lat, st.lon, st.h],
         vel_enu: [0.0; 3],
+        ..ModeCommand::default()
     }
 }
 

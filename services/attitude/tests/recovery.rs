@@ -125,6 +125,7 @@ fn inputs() -> &'static Inputs {
             q_bn: [st.q_bn.w, st.q_bn.i, st.q_bn.j, st.q_bn.k],
             position: [st.lat, st.lon, st.h],
             vel_enu: st.v_enu.into(),
+            ..ModeCommand::default()
         };
         Inputs {
             imu,

@@ -214,7 +214,7 @@ fn no_fix_and_time_not_increasing() {
     let e = items[1].as_ref().unwrap_err();
     assert_eq!(
         (e.kind(), e.line(), e.exit_code()),
-        (GnssErrorKind::TimeNotIncreasing, Some(5), 24)
+        (GnssErrorKind::TimeNotIncreasing, Some(5), 25)
     );
     assert!(e.to_string().starts_with("t.nmea:5: time not increasing (2025/07/08 19:34:18.500 GPST after 2025/07/08 19:34:19.000 GPST)"), "{e}");
 }

@@ -314,11 +314,11 @@ fn header_problems() {
     assert_eq!(empty.len(), 1);
     let e = empty[0].as_ref().unwrap_err();
     assert_eq!((e.kind(), e.line()), (GnssErrorKind::Header, Some(2)));
-    assert_eq!(e.exit_code(), 21);
+    assert_eq!(e.exit_code(), 22);
     let io = PosReader::open("/nonexistent/x.pos", GnssConfig::default())
         .err()
         .unwrap();
-    assert_eq!((io.kind(), io.exit_code()), (GnssErrorKind::Io, 20));
+    assert_eq!((io.kind(), io.exit_code()), (GnssErrorKind::Io, 21));
     assert!(
         io.to_string()
             .starts_with("/nonexistent/x.pos: cannot read"),
@@ -329,5 +329,5 @@ fn header_problems() {
 #[test]
 fn exit_statuses_are_distinct_and_clear_of_the_imu_readers() {
     let codes: Vec<i32> = GnssErrorKind::ALL.iter().map(|k| k.exit_code()).collect();
-    assert_eq!(codes, (20..=26).collect::<Vec<_>>());
+    assert_eq!(codes, (21..=27).collect::<Vec<_>>());
 }

@@ -41,6 +41,7 @@ fn main() {
         q_bn: [1.0, 0.0, 0.0, 0.0],
         position: [55.75f64.to_radians(), 37.62f64.to_radians(), 150.0],
         vel_enu: [0.0; 3],
+        ..ModeCommand::default()
     });
     let samples = 400_000u64;
     let mut out = 0u64;

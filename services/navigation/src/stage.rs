@@ -598,6 +598,7 @@ mod tests {
             q_bn: [1.0, 0.0, 0.0, 0.0],
             position: [0.8, 0.2, 100.0],
             vel_enu: [0.0; 3],
+            ..ModeCommand::default()
         }
     }
 

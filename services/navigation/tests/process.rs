@@ -69,6 +69,7 @@ fn baro_aided_stationary_60_s_through_the_binary() {
             q_bn: [st0.q_bn.w, st0.q_bn.i, st0.q_bn.j, st0.q_bn.k],
             position: [st0.lat, st0.lon, st0.h],
             vel_enu: [0.0; 3],
+            ..ModeCommand::default()
         })
         .unwrap();
 

@@ -68,9 +68,10 @@ impl CorrectionQueue {
             self.ended = true;
             return;
         }
-        self.valid_through = Some(self.valid_through.map_or(c.valid_through, |v| {
-            v.max(c.valid_through)
-        }));
+        self.valid_through = Some(
+            self.valid_through
+                .map_or(c.valid_through, |v| v.max(c.valid_through)),
+        );
         self.pending.push_back(WireCorrection {
             apply_at: c.header.imu_seq,
             apply: c.flags & CORRECTION_APPLY != 0,

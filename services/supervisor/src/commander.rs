@@ -58,7 +58,13 @@ pub fn navigate_command(
         // The user's heading: taken as exact here, the filter's P0 decides.
         sigma[2] = 0.0;
     }
-    let mut cmd = mode_command(command_id, Mode::Navigate, from_seq, site_deg, Some((q, [0.0; 3])));
+    let mut cmd = mode_command(
+        command_id,
+        Mode::Navigate,
+        from_seq,
+        site_deg,
+        Some((q, [0.0; 3])),
+    );
     if r.flags & ins_messages::ALIGN_HAS_STATE != 0 {
         cmd.position = r.position;
         cmd.vel_enu = r.vel_enu;

@@ -456,8 +456,11 @@ fn stream(
         },
         ..ins_messages::GnssFix::default()
     };
-    if gnss.is_none() {
+    // Open until its end is handed over; without --gnss (or with no fixes) at once.
+    let mut gnss_open = true;
+    if gnss.as_ref().is_none_or(|g| g.is_exhausted()) {
         stages.fix(&gnss_end(0, 0));
+        gnss_open = false;
     }
     let mut cutter = ins_driver::process::Cutter::new(cli.checkpoint_s);
     let (mut next_seq, mut last_t) = (0u64, 0i64);
@@ -485,11 +488,27 @@ fn stream(
                     .push_aiding(aiding(b.t_ns, 0.0, next_seq, true));
             }
         }
-        if let Some(feed) = gnss.as_mut() {
+        if let Some(feed) = gnss.as_mut().filter(|_| gnss_open) {
+            let mut any = false;
             loop {
                 match feed.take_before(Some(record.t_ns), next_seq) {
-                    Ok(Some(f)) => stages.fix(&f),
-                    Ok(None) => break,
+                    Ok(Some(f)) => {
+                        stages.fix(&f);
+                        any = true;
+                    }
+                    Ok(None) => {
+                        let prev = (next_seq > 0).then_some(last_t);
+                        if let Some(mark) = feed.mark(record.t_ns, prev, next_seq).filter(|_| !any)
+                        {
+                            stages.fix(&mark);
+                        }
+                        if feed.is_exhausted() {
+                            // As the driver: the end as soon as the fixes are exhausted.
+                            stages.fix(&gnss_end(next_seq, last_t));
+                            gnss_open = false;
+                        }
+                        break;
+                    }
                     Err(e) => {
                         let e = ins_driver::process::DriverError::Gnss(e);
                         error = Some(
@@ -534,7 +553,7 @@ fn stream(
                 .push_aiding(aiding(b.t_ns, 0.0, next_seq, true));
         }
     }
-    if let Some(feed) = gnss.as_mut() {
+    if let Some(feed) = gnss.as_mut().filter(|_| gnss_open) {
         while let Ok(Some(f)) = feed.take_before(None, next_seq) {
             stages.fix(&f);
         }

@@ -7,7 +7,9 @@ use std::path::Path;
 use ins_aiding::{FilterConfig, ImuNoise};
 use ins_runtime::config::ConfigError;
 
-use crate::launch::{AidingPlan, HeadingPlan, ModePlan, RawAiding, RawLaunch, RawModePlan, RawSource};
+use crate::launch::{
+    AidingPlan, HeadingPlan, ModePlan, RawAiding, RawLaunch, RawModePlan, RawSource,
+};
 
 /// The largest feedback lag D [samples].
 pub const MAX_AIDING_LAG: u64 = 4096;
@@ -58,7 +60,11 @@ pub fn validate(
             "not a finite number of seconds",
         ));
     }
-    if let Some(i) = a.lever_arm_m.iter().position(|x| !(x.is_finite() && x.abs() < 100.0)) {
+    if let Some(i) = a
+        .lever_arm_m
+        .iter()
+        .position(|x| !(x.is_finite() && x.abs() < 100.0))
+    {
         return Err(ConfigError::invalid(
             origin,
             &format!("aiding.lever_arm_m[{i}]"),
@@ -132,7 +138,7 @@ fn overlay(
             .map_err(|e| ConfigError::invalid(origin, "aiding", e.to_string()))?;
         return Ok(preset);
     };
-    let mut base = serde_json::to_value(&preset)
+    let mut base = serde_json::to_value(preset)
         .map_err(|e| ConfigError::invalid(origin, "aiding.filter", e.to_string()))?;
     let over = serde_json::to_value(table)
         .map_err(|e| ConfigError::invalid(origin, "aiding.filter", e.to_string()))?;
@@ -161,12 +167,13 @@ fn stage_config(
     let Some(t) = table else {
         return Ok(drive);
     };
-    let err = |e: &dyn std::fmt::Display| ConfigError::invalid(origin, "aiding.stage", e.to_string());
+    let err =
+        |e: &dyn std::fmt::Display| ConfigError::invalid(origin, "aiding.stage", e.to_string());
     let mut base = serde_json::to_value(&drive).map_err(|e| err(&e))?;
     let over = serde_json::to_value(t).map_err(|e| err(&e))?;
     merge(&mut base, over);
-    let drive: ins_aiding::drive::DriveConfig = serde_path_to_error::deserialize(base)
-        .map_err(|e| {
+    let drive: ins_aiding::drive::DriveConfig =
+        serde_path_to_error::deserialize(base).map_err(|e| {
             let path = e.path().to_string();
             ConfigError::invalid(
                 origin,
@@ -311,8 +318,8 @@ pub fn columns_json(
         )),
         (Some(table), true) => {
             let value = toml::Value::Table(table.clone());
-            let _: ins_imu::CsvDescription = serde_path_to_error::deserialize(value)
-                .map_err(|e| {
+            let _: ins_imu::CsvDescription =
+                serde_path_to_error::deserialize(value).map_err(|e| {
                     let path = e.path().to_string();
                     ConfigError::invalid(
                         origin,

@@ -258,6 +258,11 @@ mod tests {
             restart_on_motion: true,
             fault_on_timeout: false,
             imu_stopped_ms: 1000,
+            heading: HeadingPlan::Gyrocompass,
+            gnss_heading: PhaseLimits {
+                min_s: 0.0,
+                max_s: 100.0,
+            },
         }
     }
 

@@ -149,7 +149,10 @@ pub fn input_error_line(e: &Value) -> String {
 pub fn aiding_line(a: &Value) -> String {
     let kind = |k: &str| {
         let u = &a["updates"][k];
-        (u["used"].as_u64().unwrap_or(0), u["rejected_gate"].as_u64().unwrap_or(0))
+        (
+            u["used"].as_u64().unwrap_or(0),
+            u["rejected_gate"].as_u64().unwrap_or(0),
+        )
     };
     let (pos, pos_r) = kind("GnssPosition");
     let (vel, vel_r) = kind("GnssVelocity");

@@ -174,7 +174,7 @@ fn a_recorded_road_run_with_height_aiding_replays_identically_and_the_mcap_reade
             "ins/v1/supervisor/mode",
             rec["ins/v1/supervisor/mode"].as_u64().unwrap(),
             "ins.repr_c",
-            "ins::ModeCommand/v1",
+            "ins::ModeCommand/v2",
             "ins.layout",
         ),
         (

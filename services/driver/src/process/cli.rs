@@ -295,8 +295,13 @@ pub struct DriverCli {
     pub gnss_outages: Option<Outages>,
     /// Added to the fixes' times to put them on the IMU's time scale [s] (0 when both are GPS
     /// time, as a described CSV with GPS week and time of week is).
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, requires = "gnss",
-          help_heading = "Aiding")]
+    #[arg(
+        long,
+        default_value_t = 0.0,
+        allow_negative_numbers = true,
+        requires = "gnss",
+        help_heading = "Aiding"
+    )]
     pub gnss_time_offset_s: f64,
 
     /// Publish in real time (sample time = wall time) [default: as fast as the consumers

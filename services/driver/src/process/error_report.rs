@@ -85,7 +85,11 @@ pub fn report_json(error: &DriverError, samples_published: u64) -> Option<serde_
     let (kind, file, line) = match error {
         DriverError::Input(e) => (e.kind().name().to_string(), Some(e.file()), e.line()),
         DriverError::Sensor(_) => ("sensor output not usable".to_string(), None, None),
-        DriverError::Gnss(e) => (format!("GNSS {}", e.kind().name()), Some(e.file()), e.line()),
+        DriverError::Gnss(e) => (
+            format!("GNSS {}", e.kind().name()),
+            Some(e.file()),
+            e.line(),
+        ),
         DriverError::Sim(_) => ("simulation parameters".to_string(), None, None),
         DriverError::Setup(_) => return None,
     };

@@ -13,7 +13,7 @@ use std::path::Path;
 use ins_gnss::{GnssConfig, GnssError, GnssFormat, GnssReader, Quality};
 use ins_messages::{
     GNSS_HAS_SIGMA, GNSS_HAS_VELOCITY, GNSS_HAS_VELOCITY_SIGMA, GNSS_HAS_VERTICAL_VELOCITY,
-    GNSS_QUALITY_DGPS, GNSS_QUALITY_FIXED, GNSS_QUALITY_FLOAT, GNSS_QUALITY_OTHER,
+    GNSS_MARK, GNSS_QUALITY_DGPS, GNSS_QUALITY_FIXED, GNSS_QUALITY_FLOAT, GNSS_QUALITY_OTHER,
     GNSS_QUALITY_PPP, GNSS_QUALITY_SBAS, GNSS_QUALITY_SINGLE, GnssFix, Header,
 };
 use ins_runtime::mono_ns;
@@ -155,7 +155,36 @@ impl GnssFeed {
     pub fn is_exhausted(&self) -> bool {
         self.pending.is_none()
     }
+
+    /// The progress mark to publish before IMU sample `next_seq` at `t_ns` (the previous one
+    /// at `prev_t_ns`, `None` for the first) when no fix came before it: one when the sample
+    /// starts a new [`MARK_INTERVAL_NS`] of sensor time, none once the fixes are exhausted
+    /// (their end says more). A function of the samples' times alone, so a successor
+    /// publishes the same marks.
+    pub fn mark(&self, t_ns: i64, prev_t_ns: Option<i64>, next_seq: u64) -> Option<GnssFix> {
+        if self.is_exhausted() {
+            return None;
+        }
+        let slot = |t: i64| t.div_euclid(MARK_INTERVAL_NS);
+        if prev_t_ns.is_some_and(|p| slot(p) == slot(t_ns)) {
+            return None;
+        }
+        Some(GnssFix {
+            header: Header {
+                imu_seq: next_seq,
+                sensor_time_ns: t_ns,
+                origin_mono_ns: mono_ns(),
+                ..Header::default()
+            },
+            flags: GNSS_MARK,
+            ..GnssFix::default()
+        })
+    }
 }
+
+/// The sensor time between two progress marks while no fix comes [ns]: a quarter second,
+/// well inside the aiding's feedback lag, so an outage never holds the pipeline.
+pub const MARK_INTERVAL_NS: i64 = 250_000_000;
 
 fn skippable(e: &GnssError) -> bool {
     !matches!(

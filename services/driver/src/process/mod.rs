@@ -52,8 +52,8 @@ pub use cli::{
     DriverCli, EXIT_STATUS_HELP, FormatArg, GnssFormatArg, GradeArg, OnError, Outages, Protocol,
     SimKind,
 };
-pub use gnss::{GnssCounts, GnssFeed, Outage, parse_outages};
 pub use error_report::{Unread, report_json as error_report_json, unread_after};
+pub use gnss::{GnssCounts, GnssFeed, Outage, parse_outages};
 pub use link::{REOPEN_FIRST, REOPEN_MAX};
 pub use live::input_report_json;
 pub use open::{open_source, road_script};

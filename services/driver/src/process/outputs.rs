@@ -5,8 +5,7 @@ use ins_messages::topics::{
     Delivery, GnssTopic, HeightAidingTopic, RawImuTopic, Topic, TruthTopic,
 };
 use ins_messages::{
-    GnssFix, HEADER_END_OF_STREAM, HEADER_STREAM_ERROR, Header, HeightAiding, RawImu,
-    TruthSample,
+    GnssFix, HEADER_END_OF_STREAM, HEADER_STREAM_ERROR, Header, HeightAiding, RawImu, TruthSample,
 };
 use ins_runtime::{Output, Stage, mono_ns};
 

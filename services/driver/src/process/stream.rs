@@ -97,14 +97,27 @@ impl<'a> Driver<'a> {
         let Some(feed) = self.gnss.as_mut() else {
             return self.outputs.end_gnss(self.next_seq, self.last_t_ns, false);
         };
+        let mut any = false;
         while let Some(fix) = feed.take_before(t_ns, self.next_seq)? {
             self.outputs
                 .gnss
                 .publish(fix)
                 .map_err(|e| setup("GNSS")(&e))?;
+            any = true;
+        }
+        let prev = (self.next_seq > 0).then_some(self.last_t_ns);
+        if let Some(mark) = t_ns
+            .filter(|_| !any && self.outputs.gnss_open)
+            .and_then(|t| feed.mark(t, prev, self.next_seq))
+        {
+            self.outputs
+                .gnss
+                .publish(mark)
+                .map_err(|e| setup("GNSS")(&e))?;
         }
         if feed.is_exhausted() {
-            self.outputs.end_gnss(self.next_seq, self.last_t_ns, false)?;
+            self.outputs
+                .end_gnss(self.next_seq, self.last_t_ns, false)?;
         }
         Ok(())
     }

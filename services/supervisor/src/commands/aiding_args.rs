@@ -21,13 +21,21 @@ pub struct AidingArgs {
     #[arg(long, value_name = "START:LEN,…", help_heading = "Aided navigation")]
     pub gnss_outages: Option<String>,
     /// The GNSS antenna from the IMU in the vehicle frame, right, forward, up [m].
-    #[arg(long, value_name = "R,F,U", allow_hyphen_values = true,
-          help_heading = "Aided navigation")]
+    #[arg(
+        long,
+        value_name = "R,F,U",
+        allow_hyphen_values = true,
+        help_heading = "Aided navigation"
+    )]
     pub lever_arm: Option<String>,
     /// Added to the IMU file's times [s] (a described CSV: `source.columns.time_offset_s`),
     /// e.g. a logging delay.
-    #[arg(long, value_name = "SECONDS", allow_hyphen_values = true,
-          help_heading = "Aided navigation")]
+    #[arg(
+        long,
+        value_name = "SECONDS",
+        allow_hyphen_values = true,
+        help_heading = "Aided navigation"
+    )]
     pub imu_time_offset: Option<f64>,
 }
 
@@ -74,7 +82,9 @@ impl AidingArgs {
             let mut list = Vec::new();
             for part in o.split(',').map(str::trim).filter(|p| !p.is_empty()) {
                 let (a, b) = part.split_once(':').ok_or_else(|| {
-                    format!("--gnss-outages: `{part}` is not START:LEN (seconds from the first fix)")
+                    format!(
+                        "--gnss-outages: `{part}` is not START:LEN (seconds from the first fix)"
+                    )
                 })?;
                 let v = numbers(&format!("{a},{b}"), "--gnss-outages")?;
                 list.push(format!("[{},{}]", v[0], v[1]));
@@ -84,7 +94,9 @@ impl AidingArgs {
         if let Some(l) = &self.lever_arm {
             let v = numbers(l, "--lever-arm")?;
             if v.len() != 3 {
-                return Err(format!("--lever-arm: expected R,F,U (three numbers), got {l:?}"));
+                return Err(format!(
+                    "--lever-arm: expected R,F,U (three numbers), got {l:?}"
+                ));
             }
             set.push(format!("aiding.lever_arm_m=[{},{},{}]", v[0], v[1], v[2]));
         }

@@ -239,7 +239,11 @@ pub fn run(command: RunCommand) -> Result<(), crate::Failure> {
         set.push("source.kind=replay".to_string());
         set.push(format!("source.path={}", absolute(imu)));
     }
-    if let Some(imu) = args.imu.as_ref().filter(|_| !described || args.imu_format.is_some()) {
+    if let Some(imu) = args
+        .imu
+        .as_ref()
+        .filter(|_| !described || args.imu_format.is_some())
+    {
         let format = args
             .imu_format
             .map(|f| f.name().to_string())

@@ -1131,7 +1131,10 @@ pub(super) fn consumers_of(plan: &LaunchPlan, active: &[String]) -> BTreeMap<Str
         "navigation".into(),
         list(&["attitude", "aiding", "supervisor"]),
     );
-    m.insert("aiding".into(), list(&["attitude", "navigation", "supervisor"]));
+    m.insert(
+        "aiding".into(),
+        list(&["attitude", "navigation", "supervisor"]),
+    );
     m.insert("health".into(), list(&["supervisor"]));
     m
 }

@@ -226,9 +226,8 @@ pub fn run(plan: &LaunchPlan, opts: &RunOptions) -> Result<serde_json::Value, Ru
         record.input_error = Some(e);
     }
     if plan.aiding.is_some() {
-        record.aiding = crate::live::take_report(&crate::live::aiding_report_path(
-            &plan.runtime.domain,
-        ));
+        record.aiding =
+            crate::live::take_report(&crate::live::aiding_report_path(&plan.runtime.domain));
     }
     let mut summary = summary_json(&record);
     if let Some(r) = recorded

@@ -111,15 +111,15 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
                     a.extend(["--gnss-format".into(), f.clone()]);
                 }
                 if !aid.outages.is_empty() {
-                    let list: Vec<String> =
-                        aid.outages.iter().map(|o| format!("{}:{}", o[0], o[1])).collect();
+                    let list: Vec<String> = aid
+                        .outages
+                        .iter()
+                        .map(|o| format!("{}:{}", o[0], o[1]))
+                        .collect();
                     a.extend(["--gnss-outages".into(), list.join(",")]);
                 }
                 if aid.time_offset_s != 0.0 {
-                    a.extend([
-                        "--gnss-time-offset-s".into(),
-                        aid.time_offset_s.to_string(),
-                    ]);
+                    a.extend(["--gnss-time-offset-s".into(), aid.time_offset_s.to_string()]);
                 }
             }
             if let Some(s) = plan.speed {
