@@ -83,13 +83,13 @@ pub struct RawAiding {
     /// Any field of the filter's configuration (`ins_aiding::FilterConfig`, README), over the
     /// preset. Example: `filter = { zupt_sigma = 0.02 }`.
     pub filter: Option<toml::Table>,
-    /// The stage's measurement schedule (`ins_aiding::stage::StageConfig`: ZUPT, NHC, GNSS
-    /// velocity). Example: `stage = { nhc_min_speed_mps = 3.0 }`.
+    /// The stage's measurement schedule (the fields of `ins_aiding::drive::DriveConfig` but `filter`: ZUPT, NHC, GNSS
+    /// velocity). Example: `stage = { nhc = { min_speed = 3.0 } }`.
     pub stage: Option<toml::Table>,
 }
 
 fn default_aiding_lag() -> u64 {
-    64
+    16
 }
 
 /// `[site]`.

@@ -273,6 +273,7 @@ pub fn check_heading(
         "consumer" => ImuNoise::consumer_mems(),
         "tactical" => ImuNoise::tactical(),
         "navigation" => ImuNoise::navigation(),
+        "consumer-car" => ins_aiding::drive::DriveConfig::consumer_car().filter.noise,
         _ => return Ok(()),
     };
     // The alignment cannot tell a constant gyro bias from the Earth rate: the heading error

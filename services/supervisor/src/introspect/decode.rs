@@ -2,9 +2,9 @@
 //! `ins-messages`, field by field under their own names, with enums and flags spelled out.
 
 use ins_messages::{
-    AlignmentState, AttitudeSample, Checkpoint, CorrectedImu, Header, HealthStatus, Heartbeat,
-    HeightAiding, Mode, ModeCommand, NavSolution, RawImu, StageHealth, StageId, StageState,
-    TruthSample,
+    AidingCorrection, AlignmentState, AttitudeSample, Checkpoint, CorrectedImu, GnssFix, Header,
+    HealthStatus, Heartbeat, HeightAiding, Mode, ModeCommand, NavSolution, RawImu, StageHealth,
+    StageId, StageState, TruthSample,
 };
 use serde_json::{Value, json};
 
@@ -87,6 +87,12 @@ impl ToJson for AlignmentState {
             "heading_rate": self.heading_rate,
             "time_in_phase": self.time_in_phase,
             "reason": self.reason,
+            "position": self.position,
+            "vel_enu": self.vel_enu,
+            "sensor_bias": self.sensor_bias,
+            "sigma_position": self.sigma_position,
+            "sigma_velocity": self.sigma_velocity,
+            "sigma_sensor": self.sigma_sensor,
         })
     }
 }
@@ -110,6 +116,65 @@ impl ToJson for NavSolution {
             "vel_enu": self.vel_enu, "q_bn": self.q_bn, "euler": self.euler,
             "frame_rate": self.frame_rate, "mode": mode_name(self.mode), "flags": self.flags,
             "state_len": self.state_len, "state_version": self.state_version,
+            "sigma_enu": self.sigma_enu, "sigma_heading": self.sigma_heading,
+            "aiding": aiding_status(self.aiding), "coasting_s": self.coasting_s,
+        })
+    }
+}
+
+/// The `AIDING_*` bits of a solution by name.
+fn aiding_status(bits: u32) -> Value {
+    let names: Vec<&str> = [
+        (ins_messages::AIDING_ON, "on"),
+        (ins_messages::AIDING_AIDED, "aided"),
+        (ins_messages::AIDING_COASTING, "coasting"),
+        (ins_messages::AIDING_STATIONARY, "stationary"),
+    ]
+    .iter()
+    .filter(|(b, _)| bits & b != 0)
+    .map(|(_, n)| *n)
+    .collect();
+    json!(names)
+}
+
+fn gnss_quality_name(q: u32) -> &'static str {
+    match q {
+        ins_messages::GNSS_QUALITY_FIXED => "fixed",
+        ins_messages::GNSS_QUALITY_FLOAT => "float",
+        ins_messages::GNSS_QUALITY_SBAS => "sbas",
+        ins_messages::GNSS_QUALITY_DGPS => "dgps",
+        ins_messages::GNSS_QUALITY_SINGLE => "single",
+        ins_messages::GNSS_QUALITY_PPP => "ppp",
+        _ => "other",
+    }
+}
+
+impl ToJson for GnssFix {
+    fn to_json(&self) -> Value {
+        if self.flags & ins_messages::GNSS_MARK != 0 {
+            return json!({"header": self.header.to_json(), "mark": true});
+        }
+        json!({
+            "header": self.header.to_json(),
+            "lat": self.lat, "lon": self.lon, "height": self.height,
+            "sigma_enu": self.sigma_enu, "vel_enu": self.vel_enu,
+            "sigma_vel_enu": self.sigma_vel_enu, "quality": gnss_quality_name(self.quality),
+            "flags": self.flags, "satellites": self.satellites, "source_line": self.source_line,
+        })
+    }
+}
+
+impl ToJson for AidingCorrection {
+    fn to_json(&self) -> Value {
+        json!({
+            "header": self.header.to_json(),
+            "computed_at": self.computed_at, "valid_through": self.valid_through,
+            "flags": self.flags, "status": aiding_status(self.status),
+            "dr_enu": self.dr_enu, "dv_enu": self.dv_enu, "phi": self.phi,
+            "gyro_bias": self.gyro_bias, "accel_bias": self.accel_bias,
+            "gyro_scale": self.gyro_scale, "accel_scale": self.accel_scale,
+            "sigma_enu": self.sigma_enu, "sigma_heading": self.sigma_heading,
+            "coasting_s": self.coasting_s,
         })
     }
 }
@@ -130,6 +195,9 @@ impl ToJson for ModeCommand {
             "header": self.header.to_json(),
             "command_id": self.command_id, "mode": mode_name(self.mode), "flags": self.flags,
             "q_bn": self.q_bn, "position": self.position, "vel_enu": self.vel_enu,
+            "sensor_bias": self.sensor_bias, "sigma_attitude": self.sigma_attitude,
+            "sigma_position": self.sigma_position, "sigma_velocity": self.sigma_velocity,
+            "sigma_sensor": self.sigma_sensor,
         })
     }
 }
@@ -224,6 +292,44 @@ impl ToJson for Checkpoint {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gnss_fixes_marks_corrections_and_aided_solutions_are_spelled_out() {
+        let fix = GnssFix {
+            lat: 0.7,
+            quality: ins_messages::GNSS_QUALITY_FLOAT,
+            source_line: 12,
+            ..GnssFix::default()
+        };
+        let v = fix.to_json();
+        assert_eq!(
+            (v["lat"].as_f64(), v["quality"].as_str()),
+            (Some(0.7), Some("float"))
+        );
+        assert_eq!(v["source_line"], 12);
+        let mark = GnssFix {
+            flags: ins_messages::GNSS_MARK,
+            ..GnssFix::default()
+        };
+        assert_eq!(mark.to_json()["mark"], true);
+        assert!(mark.to_json().get("lat").is_none());
+        let c = AidingCorrection {
+            valid_through: 80,
+            status: ins_messages::AIDING_ON | ins_messages::AIDING_COASTING,
+            ..AidingCorrection::default()
+        };
+        let v = c.to_json();
+        assert_eq!(v["valid_through"], 80);
+        assert_eq!(v["status"], json!(["on", "coasting"]));
+        let n = NavSolution {
+            sigma_enu: [1.0, 2.0, 3.0],
+            aiding: ins_messages::AIDING_ON | ins_messages::AIDING_AIDED,
+            ..NavSolution::default()
+        };
+        let v = n.to_json();
+        assert_eq!(v["sigma_enu"][2], 3.0);
+        assert_eq!(v["aiding"], json!(["on", "aided"]));
+    }
 
     #[test]
     fn fields_keep_their_names_and_enums_their_spelling() {

@@ -268,6 +268,8 @@ pub fn dispatch<V: Visit>(spec: &TopicSpec, v: V) -> V::Out {
         AttitudeTopic,
         NavigationTopic,
         HeightAidingTopic,
+        GnssTopic,
+        AidingCorrectionTopic,
         TruthTopic,
         ModeCommandTopic,
         HeartbeatTopic,
