@@ -87,6 +87,31 @@ use crate::filter::{Counters, ErrorStateFilter, FilterState, UpdateOutcome};
 use crate::measurement::{Measurement, ZeroRate};
 use crate::state::{Correction, StateVector};
 
+/// The serialized form of an [`AidedFilter`]: its configuration and state (a stage's
+/// checkpoint), restored with [`AidedFilter::from_state`].
+#[derive(Serialize, Deserialize)]
+struct StoredFilter {
+    config: FilterConfig,
+    state: AidedFilterState,
+}
+
+impl Serialize for AidedFilter {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        StoredFilter {
+            config: *self.filter().config(),
+            state: self.state(),
+        }
+        .serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for AidedFilter {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let stored = StoredFilter::deserialize(d)?;
+        AidedFilter::from_state(stored.config, stored.state).map_err(serde::de::Error::custom)
+    }
+}
+
 /// A correction to publish.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Feedback {

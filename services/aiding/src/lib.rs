@@ -70,6 +70,8 @@ pub mod dynamics;
 pub mod filter;
 pub mod measurement;
 pub mod noise;
+pub mod process;
+pub mod stage;
 pub mod state;
 pub mod stationary;
 

@@ -49,7 +49,7 @@ use crate::stationary::StationaryDetector;
 const FIX_RECENT_NS: i64 = 1_000_000_000;
 
 /// The mechanization's velocity increments of the last samples (for moving a GNSS velocity).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 struct DvRing {
     dv: Vec<Vector3<f64>>,
     head: usize,
@@ -93,7 +93,7 @@ pub struct NavSample {
 }
 
 /// The aiding stage (module docs).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct AidingStage {
     filter: AidedFilter,
     zupt: ZuptConfig,
@@ -118,7 +118,7 @@ pub struct AidingStage {
 }
 
 /// A fix matched to a sample.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MatchedFix {
     /// The fix.
     pub fix: GnssEpoch,

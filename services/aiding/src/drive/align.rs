@@ -149,7 +149,7 @@ pub struct AlignedStart {
     pub fix_speed: f64,
 }
 
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
 struct Sums {
     f: Vector3<f64>,
     w: Vector3<f64>,
@@ -158,14 +158,14 @@ struct Sums {
     last_t_ns: i64,
 }
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 struct Level {
     q: UnitQuaternion<f64>,
     sums: Sums,
 }
 
 /// The alignment (module docs): a plain struct fed sample by sample.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct MotionAlignment {
     config: AlignmentConfig,
     noise: ImuNoise,
@@ -238,6 +238,12 @@ impl MotionAlignment {
     /// The configuration.
     pub fn config(&self) -> &AlignmentConfig {
         &self.config
+    }
+
+    /// The attitude of the level in use (heading arbitrary), once there is one, and its rest
+    /// time [s].
+    pub fn level(&self) -> Option<(UnitQuaternion<f64>, f64)> {
+        self.level.map(|l| (l.q, l.sums.t))
     }
 
     /// Whether a sample the detector calls still counts as rest at `t_ns`.

@@ -81,7 +81,7 @@ impl Default for ClockOffsetConfig {
 }
 
 /// A course change between two fix velocities.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 struct Pair {
     /// Times of the two fixes, GPS \[ns\].
     t_a: i64,
@@ -94,7 +94,7 @@ struct Pair {
 const VELOCITIES: usize = 16;
 
 /// The clock-offset tracker (module docs). Its buffers are allocated once.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ClockOffset {
     config: ClockOffsetConfig,
     /// IMU times \[ns\], the integrated counterclockwise heading Ψ \[rad\] and its integral
