@@ -373,6 +373,15 @@ impl NavigationStage {
     pub fn on_command(&mut self, cmd: &ModeCommand) {
         if self.start.is_none() {
             self.start = Start::from_command(cmd);
+            // Until the first correction, an aided solution carries the start's own σ.
+            if let (Some(_), Some(q)) = (&self.start, self.corrections.as_mut()) {
+                q.set_initial(ins_stagekit::aiding::AidingStatus {
+                    flags: ins_messages::AIDING_ON,
+                    sigma_enu: cmd.sigma_position,
+                    sigma_heading: cmd.sigma_attitude[2],
+                    coasting_s: 0.0,
+                });
+            }
         }
     }
 

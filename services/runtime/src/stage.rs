@@ -586,7 +586,8 @@ impl Stage {
     /// service it publishes on (cleaned up by the supervisor), then until every consumer in
     /// [`StageOptions::consumers`] has polled its inputs since, so that each of them has taken
     /// what the predecessor left in its queue and is connected to the new publishers before
-    /// anything is published (README "Recovery"). A fresh stage returns at once.
+    /// anything is published (README "Recovery"), or has not begun its loop (a consumer
+    /// restarted at the same time). A fresh stage returns at once.
     pub fn wait_for_consumers(
         &self,
         outputs: &[&dyn crate::ports::Published],
@@ -631,7 +632,17 @@ impl Stage {
                 .filter(|(t, _)| topics.contains(t))
                 .peekable();
             // (A heartbeat from before the consumer subscribed lists no such input.)
-            let ok = relevant.peek().is_some() && relevant.all(|(_, polled)| *polled > since);
+            let polled = relevant.peek().is_some() && relevant.all(|(_, polled)| *polled > since);
+            // A consumer restarted at the same time that has not begun its loop (it may be
+            // waiting for this stage to poll its own outputs: two successors in a chain) takes
+            // nothing before its first receive, which connects it to this stage's publishers,
+            // and its catch-up subscriber takes their history then.
+            let not_begun = hb.header.publish_mono_ns > since
+                && matches!(
+                    StageState::from_wire(hb.state),
+                    Some(StageState::Starting | StageState::Ready)
+                );
+            let ok = polled || not_begun;
             tracing::debug!(
                 consumer = hb.instance_name(),
                 ok,

@@ -62,6 +62,11 @@ impl CorrectionQueue {
         }
     }
 
+    /// The status before the first correction (the start's σ's).
+    pub fn set_initial(&mut self, status: AidingStatus) {
+        self.status = status;
+    }
+
     /// Takes an item of `ins/v1/aiding/correction`; the end of the stream releases every sample.
     pub fn push(&mut self, c: &AidingCorrection) {
         if c.header.is_end_of_stream() {

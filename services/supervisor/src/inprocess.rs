@@ -443,9 +443,9 @@ fn stream(
     if pending.is_none() {
         stages.navigation.push_aiding(aiding(0, 0.0, 0, true));
     }
-    let mut gnss = ins_driver::process::open_gnss(cli).map_err(|e| {
-        let e = ins_driver::process::DriverError::Gnss(e);
-        RunFailure::Input(e.to_string())
+    let mut gnss = ins_driver::process::open_gnss(cli).map_err(|e| match e {
+        ins_driver::process::DriverError::Setup(m) => RunFailure::Setup(m),
+        e => RunFailure::Input(e.to_string()),
     })?;
     let gnss_end = |seq: u64, t: i64| ins_messages::GnssFix {
         header: Header {

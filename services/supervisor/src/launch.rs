@@ -59,8 +59,13 @@ pub struct RawLaunch {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawAiding {
-    /// GNSS fixes: an RTKLIB `.pos` file or NMEA 0183 sentences. Example: `gnss = "gnss.pos"`.
+    /// GNSS fixes: an RTKLIB `.pos` file or NMEA 0183 sentences, or `"sim"` (fixes of the
+    /// simulator's truth, `gnss_sim`). Example: `gnss = "gnss.pos"`.
     pub gnss: PathBuf,
+    /// The simulated receiver of `gnss = "sim"`: `rate_hz`, `sigma_h_m`, `sigma_v_m`,
+    /// `sigma_vel_mps`, `outlier_probability`, `outlier_m`, `seed` (the antenna is
+    /// `lever_arm_m`). Example: `gnss_sim = { rate_hz = 10, sigma_h_m = 1.0 }`.
+    pub gnss_sim: Option<toml::Table>,
     /// `"rtklib-pos"` or `"nmea"` (default: from the content, then the extension).
     pub gnss_format: Option<String>,
     /// Outages withheld from the filter: `[[start_s, len_s], …]`, seconds from the first fix.
@@ -440,8 +445,10 @@ pub enum HeadingPlan {
 /// The aiding stage's plan.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AidingPlan {
-    /// The GNSS file.
+    /// The GNSS file (`sim` with `gnss_sim`).
     pub gnss: PathBuf,
+    /// The simulated receiver, as JSON for `ins-driver --gnss-sim`.
+    pub gnss_sim: Option<String>,
     /// Its format, if given (`rtklib-pos`, `nmea`).
     pub gnss_format: Option<String>,
     /// Outages (start, length) [s] from the first fix.

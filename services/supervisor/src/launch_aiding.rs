@@ -23,12 +23,13 @@ pub fn validate(
     origin: &str,
     base: &Path,
 ) -> Result<AidingPlan, ConfigError> {
-    let path = if a.gnss.is_absolute() {
+    let gnss_sim = simulated_receiver(a, source, origin)?;
+    let path = if gnss_sim.is_some() || a.gnss.is_absolute() {
         a.gnss.clone()
     } else {
         base.join(&a.gnss)
     };
-    if !path.is_file() {
+    if gnss_sim.is_none() && !path.is_file() {
         return Err(ConfigError::invalid(
             origin,
             "aiding.gnss",
@@ -102,6 +103,12 @@ pub fn validate(
             ));
         }
     };
+    if gnss_sim.is_some() {
+        // A simulated receiver is on the IMU's clock and its velocity has no latency (the
+        // drive's receiver has both, the preset's 0.125 s and the clock tracking).
+        drive.gnss_velocity_delay_s = 0.0;
+        drive.clock.enabled = false;
+    }
     let preset = FilterConfig {
         lever_arm_b: a.lever_arm_m,
         feedback_lag: a.lag,
@@ -115,6 +122,7 @@ pub fn validate(
     let config = drive.filter;
     Ok(AidingPlan {
         gnss: path,
+        gnss_sim,
         gnss_format: a.gnss_format.clone(),
         outages: a.gnss_outages.clone(),
         time_offset_s: a.gnss_time_offset_s,
@@ -124,6 +132,57 @@ pub fn validate(
         config_json: serde_json::to_string(&drive)
             .map_err(|e| ConfigError::invalid(origin, "aiding", format!("cannot encode: {e}")))?,
     })
+}
+
+/// The JSON of the simulated receiver of `gnss = "sim"` (its antenna at `lever_arm_m`),
+/// checked; `None` for a file.
+fn simulated_receiver(
+    a: &RawAiding,
+    source: &RawSource,
+    origin: &str,
+) -> Result<Option<String>, ConfigError> {
+    if a.gnss.as_os_str() != "sim" {
+        if a.gnss_sim.is_some() {
+            return Err(ConfigError::invalid(
+                origin,
+                "aiding.gnss_sim",
+                "only with gnss = \"sim\"",
+            ));
+        }
+        return Ok(None);
+    }
+    if source.kind != "sim" {
+        return Err(ConfigError::invalid(
+            origin,
+            "aiding.gnss",
+            "\"sim\" needs the simulator as the source (source.kind = \"sim\")",
+        ));
+    }
+    let mut table = a.gnss_sim.clone().unwrap_or_default();
+    if table.contains_key("lever_arm_m") {
+        return Err(ConfigError::invalid(
+            origin,
+            "aiding.gnss_sim.lever_arm_m",
+            "the antenna is aiding.lever_arm_m (the filter's and the receiver's)",
+        ));
+    }
+    let arm = toml::Value::Array(
+        a.lever_arm_m
+            .iter()
+            .map(|x| toml::Value::Float(*x))
+            .collect(),
+    );
+    table.insert("lever_arm_m".into(), arm);
+    let value = serde_json::to_value(&table)
+        .map_err(|e| ConfigError::invalid(origin, "aiding.gnss_sim", e.to_string()))?;
+    let config: ins_driver::process::gnss_sim::GnssSimConfig =
+        deserialize_at(value, origin, "aiding.gnss_sim")?;
+    config
+        .validate(source.rate_hz)
+        .map_err(|e| ConfigError::invalid(origin, "aiding.gnss_sim", e))?;
+    serde_json::to_string(&config)
+        .map(Some)
+        .map_err(|e| ConfigError::invalid(origin, "aiding.gnss_sim", e.to_string()))
 }
 
 /// `filter` over `preset`: each key replaces the preset's (tables merge key by key).
@@ -143,14 +202,7 @@ fn overlay(
     let over = serde_json::to_value(table)
         .map_err(|e| ConfigError::invalid(origin, "aiding.filter", e.to_string()))?;
     merge(&mut base, over);
-    let config: FilterConfig = serde_path_to_error::deserialize(base).map_err(|e| {
-        let path = e.path().to_string();
-        ConfigError::invalid(
-            origin,
-            &format!("aiding.filter.{path}"),
-            e.into_inner().to_string(),
-        )
-    })?;
+    let config: FilterConfig = deserialize_at(base, origin, "aiding.filter")?;
     config
         .validate()
         .map_err(|e| ConfigError::invalid(origin, "aiding.filter", e.to_string()))?;
@@ -172,15 +224,7 @@ fn stage_config(
     let mut base = serde_json::to_value(&drive).map_err(|e| err(&e))?;
     let over = serde_json::to_value(t).map_err(|e| err(&e))?;
     merge(&mut base, over);
-    let drive: ins_aiding::drive::DriveConfig =
-        serde_path_to_error::deserialize(base).map_err(|e| {
-            let path = e.path().to_string();
-            ConfigError::invalid(
-                origin,
-                &format!("aiding.stage.{path}"),
-                e.into_inner().to_string(),
-            )
-        })?;
+    let drive: ins_aiding::drive::DriveConfig = deserialize_at(base, origin, "aiding.stage")?;
     drive.validate().map_err(|e| err(&e))?;
     Ok(drive)
 }
@@ -319,18 +363,26 @@ pub fn columns_json(
         )),
         (Some(table), true) => {
             let value = toml::Value::Table(table.clone());
-            let _: ins_imu::CsvDescription =
-                serde_path_to_error::deserialize(value).map_err(|e| {
-                    let path = e.path().to_string();
-                    ConfigError::invalid(
-                        origin,
-                        &format!("source.columns.{path}"),
-                        e.into_inner().to_string(),
-                    )
-                })?;
+            let _: ins_imu::CsvDescription = deserialize_at(value, origin, "source.columns")?;
             serde_json::to_string(table)
                 .map(Some)
                 .map_err(|e| ConfigError::invalid(origin, "source.columns", e.to_string()))
         }
     }
+}
+
+/// `value` as a `T`; an error names the key under `prefix` (`prefix.a.b`).
+fn deserialize_at<'de, T: serde::Deserialize<'de>>(
+    value: impl serde::Deserializer<'de, Error = impl std::fmt::Display>,
+    origin: &str,
+    prefix: &str,
+) -> Result<T, ConfigError> {
+    serde_path_to_error::deserialize(value).map_err(|e| {
+        let path = e.path().to_string();
+        ConfigError::invalid(
+            origin,
+            &format!("{prefix}.{path}"),
+            e.into_inner().to_string(),
+        )
+    })
 }

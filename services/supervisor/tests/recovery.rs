@@ -154,6 +154,35 @@ fn two_stages_killed_a_second_apart_and_a_kill_at_full_speed() {
     assert_identical(&domain, out.path(), p, &[("attitude", 1)]);
 }
 
+/// Found by the 100-run soak: attitude and navigation killed within milliseconds of each
+/// other. Each successor waited for the other to poll its outputs before publishing, and
+/// neither polled before its own wait ended: the pipeline stood still.
+#[test]
+fn attitude_and_navigation_killed_together_resume_exactly() {
+    let domain = unique_domain("pairkill");
+    let _g = DomainGuard(domain.clone());
+    let out = tempfile::tempdir().unwrap();
+    let p = road_run(&domain, out.path(), Some("10"));
+    signal_at(
+        &domain,
+        "attitude",
+        130.0,
+        libc::SIGKILL,
+        Duration::from_secs(120),
+    );
+    let pid = stage_pid(&domain, "navigation").expect("navigation running");
+    // SAFETY: kill(2) on a stage process of this test's domain.
+    unsafe {
+        libc::kill(pid as i32, libc::SIGKILL);
+    }
+    assert_identical(
+        &domain,
+        out.path(),
+        p,
+        &[("attitude", 1), ("navigation", 1)],
+    );
+}
+
 #[test]
 fn a_stage_stopped_beyond_the_heartbeat_limit_is_restarted_with_the_same_result() {
     let domain = unique_domain("stopped");

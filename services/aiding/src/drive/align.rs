@@ -7,7 +7,7 @@
 //!
 //! 1. **Rest.** While the stationary detector holds (its thresholds sized for an idling
 //!    engine) *and* the last fix (if any came in the last second) moves slower than
-//!    [`AlignmentConfig::rest_speed`], samples are accumulated, [`AlignmentConfig::guard_s`]
+//!    [`AlignmentConfig::rest_speed`] plus three σ of its velocity, samples are accumulated, [`AlignmentConfig::guard_s`]
 //!    late: a norm-based detector cannot see a gentle start (0.5 m/s² changes |f| by
 //!    a²/2g ≈ 0.01 m/s², under the vibration), nor can a 0.06 m/s σ GNSS speed in its first
 //!    0.1 s, so the last guard seconds of a rest never enter the means.
@@ -262,7 +262,9 @@ impl MotionAlignment {
     pub fn push(&mut self, s: &ImuSample, fixes: &[GnssEpoch]) -> Option<AlignedStart> {
         for f in fixes {
             if let Some(v) = f.velocity {
-                self.last_fix = Some((f.t_ns, v.v_enu[0].hypot(v.v_enu[1])));
+                // The speed less three of its σ: a noisy receiver at rest is not moving.
+                let sigma = v.sigma_enu[0].max(v.sigma_enu[1]);
+                self.last_fix = Some((f.t_ns, v.v_enu[0].hypot(v.v_enu[1]) - 3.0 * sigma));
                 self.prev_velocity = self.last_velocity;
                 self.last_velocity = Some((f.t_ns, Vector3::from(v.v_enu)));
             }

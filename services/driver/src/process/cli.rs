@@ -94,6 +94,10 @@ impl From<GnssFormatArg> for ins_gnss::GnssFormat {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Outages(pub Vec<super::gnss::Outage>);
 
+fn parse_gnss_sim(text: &str) -> Result<super::gnss_sim::GnssSimConfig, String> {
+    serde_json::from_str(text).map_err(|e| format!("not a simulated receiver: {e}"))
+}
+
 fn parse_outage_list(text: &str) -> Result<Outages, String> {
     super::gnss::parse_outages(text).map(Outages)
 }
@@ -158,7 +162,8 @@ pub enum OnError {
     name = "ins-driver",
     about = "The IMU sample source of the INS: replays a recorded file or simulates an IMU, \
              and publishes raw IMU samples, simulation truth and height aiding",
-    after_help = EXIT_STATUS_HELP
+    after_help = EXIT_STATUS_HELP,
+    group(clap::ArgGroup::new("gnss_source").args(["gnss", "gnss_sim"]))
 )]
 pub struct DriverCli {
     /// Stage options.
@@ -285,13 +290,20 @@ pub struct DriverCli {
     /// solution file or NMEA 0183 sentences (GGA, RMC, VTG, GST).
     #[arg(long, value_name = "PATH", help_heading = "Aiding")]
     pub gnss: Option<PathBuf>,
+    /// Simulated GNSS fixes of the simulator's truth instead of a file: a JSON object with
+    /// any of `rate_hz` (1), `sigma_h_m` (1), `sigma_v_m` (1), `sigma_vel_mps` (0.05; 0: no
+    /// velocity), `lever_arm_m` ([0,0,0], body right-forward-up), `outlier_probability` (0),
+    /// `outlier_m` (30), `seed` (1). Example: `--gnss-sim '{"rate_hz": 10}'`.
+    #[arg(long, value_name = "JSON", value_parser = parse_gnss_sim, conflicts_with_all = ["imu", "recording"],
+          help_heading = "Aiding")]
+    pub gnss_sim: Option<super::gnss_sim::GnssSimConfig>,
     /// Format of --gnss [default: from the content, then the extension].
     #[arg(long, value_enum, requires = "gnss", help_heading = "Aiding")]
     pub gnss_format: Option<GnssFormatArg>,
     /// Withhold the fixes of these outages: START:LEN[,START:LEN…], seconds from the first
     /// fix (for outage tests).
     #[arg(long, value_name = "START:LEN,…", value_parser = parse_outage_list,
-          requires = "gnss", help_heading = "Aiding")]
+          requires = "gnss_source", help_heading = "Aiding")]
     pub gnss_outages: Option<Outages>,
     /// Added to the fixes' times to put them on the IMU's time scale [s] (0 when both are GPS
     /// time, as a described CSV with GPS week and time of week is).

@@ -1,5 +1,5 @@
 //! The GNSS input of a replay (`--gnss FILE`): fixes read with `ins-gnss` (RTKLIB `.pos` or
-//! NMEA 0183), withheld inside the outages of `--gnss-outages`, and published on
+//! NMEA 0183) or simulated (`--gnss-sim`, [`super::gnss_sim`]), withheld inside the outages of `--gnss-outages`, and published on
 //! `ins/v1/aiding/gnss` interleaved with the IMU samples by time, as the height aiding is:
 //! each fix just before the first IMU sample later than it, with that sample's `imu_seq`. So
 //! every consumer meets a fix at the same sample at any replay speed.
@@ -65,7 +65,7 @@ pub struct GnssCounts {
 
 /// The fixes of a file, pending the IMU samples they precede.
 pub struct GnssFeed {
-    reader: GnssReader,
+    reader: Box<dyn Iterator<Item = Result<ins_gnss::GnssFix, GnssError>> + Send>,
     outages: Vec<Outage>,
     offset_ns: i64,
     first_ns: Option<i64>,
@@ -85,6 +85,23 @@ impl GnssFeed {
         skip: bool,
     ) -> Result<GnssFeed, GnssError> {
         let reader = GnssReader::open(path, format, GnssConfig::default())?;
+        Self::of(Box::new(reader), outages, offset_s, skip)
+    }
+
+    /// The fixes of the simulated receiver ([`super::gnss_sim`]), on the IMU's time scale.
+    pub fn simulated(
+        sim: super::gnss_sim::SimGnss,
+        outages: Vec<Outage>,
+    ) -> Result<GnssFeed, GnssError> {
+        Self::of(Box::new(sim), outages, 0.0, false)
+    }
+
+    fn of(
+        reader: Box<dyn Iterator<Item = Result<ins_gnss::GnssFix, GnssError>> + Send>,
+        outages: Vec<Outage>,
+        offset_s: f64,
+        skip: bool,
+    ) -> Result<GnssFeed, GnssError> {
         let mut feed = GnssFeed {
             reader,
             outages,

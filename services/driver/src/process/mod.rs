@@ -25,6 +25,7 @@
 mod cli;
 mod error_report;
 mod gnss;
+pub mod gnss_sim;
 mod link;
 mod live;
 mod open;
@@ -153,8 +154,15 @@ fn run_live(cli: &DriverCli) -> (Option<Summary>, Result<(), DriverError>) {
     }
 }
 
-/// Opens `--gnss`, if given.
-pub fn open_gnss(cli: &DriverCli) -> Result<Option<gnss::GnssFeed>, ins_gnss::GnssError> {
+/// Opens `--gnss` or `--gnss-sim`, if given.
+pub fn open_gnss(cli: &DriverCli) -> Result<Option<gnss::GnssFeed>, DriverError> {
+    if let Some(config) = cli.gnss_sim {
+        let sim = open::simulator(cli)?;
+        let receiver = gnss_sim::SimGnss::new(sim, config)
+            .map_err(|e| DriverError::Setup(format!("--gnss-sim: {e}")))?;
+        let outages = cli.gnss_outages.clone().map(|o| o.0).unwrap_or_default();
+        return Ok(Some(gnss::GnssFeed::simulated(receiver, outages)?));
+    }
     let Some(path) = &cli.gnss else {
         return Ok(None);
     };
@@ -166,6 +174,7 @@ pub fn open_gnss(cli: &DriverCli) -> Result<Option<gnss::GnssFeed>, ins_gnss::Gn
         cli.on_error == OnError::Skip,
     )
     .map(Some)
+    .map_err(DriverError::from)
 }
 
 /// Runs the driver: returns what was published (once the stage is up) and the outcome.
@@ -224,14 +233,17 @@ pub fn run(cli: &DriverCli) -> (Option<Summary>, Result<(), DriverError>) {
     let input_error = match (source, baro, gnss) {
         (Err(e), _, _) => Some(e),
         (_, Err(e), _) => Some(e.into()),
-        (_, _, Err(e)) => Some(e.into()),
+        (_, _, Err(e)) => Some(e),
         (Ok(source), Ok(baro), Ok(gnss)) => {
             let restored = match stage.restore::<recovery::DriverState>(recovery::STATE_FORMAT) {
                 Ok(r) => r,
                 Err(e) => return (None, Err(DriverError::Setup(e.to_string()))),
             };
             let ready = if stage.is_successor() {
-                stage.wait_for_consumers(&[&outputs.imu, &outputs.truth, &outputs.aiding], timeout)
+                stage.wait_for_consumers(
+                    &[&outputs.imu, &outputs.truth, &outputs.aiding, &outputs.gnss],
+                    timeout,
+                )
             } else {
                 stage.wait_for_ready(&names, timeout)
             };

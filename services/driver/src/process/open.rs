@@ -66,6 +66,11 @@ pub fn open_source(cli: &DriverCli) -> Result<Source, DriverError> {
             config,
         )?);
     }
+    Ok(Source::from(simulator(cli)?))
+}
+
+/// The simulator of the command line (also the truth of `--gnss-sim`).
+pub fn simulator(cli: &DriverCli) -> Result<Simulator, DriverError> {
     let errors = match cli.grade {
         GradeArg::Perfect => ImuErrors::ideal(),
         GradeArg::Navigation => ImuErrors::preset(Grade::Navigation, cli.seed),
@@ -94,7 +99,7 @@ pub fn open_source(cli: &DriverCli) -> Result<Source, DriverError> {
             Simulator::scripted(script, config)?
         }
     };
-    Ok(Source::from(sim))
+    Ok(sim)
 }
 
 fn policy(on_error: OnError) -> ErrorPolicy {

@@ -9,8 +9,9 @@ use clap::Args;
 /// The options.
 #[derive(Debug, Clone, Default, Args)]
 pub struct AidingArgs {
-    /// GNSS fixes for the aiding stage: an RTKLIB `.pos` solution file or NMEA 0183 sentences
-    /// (sets `aiding.gnss`; the `[aiding]` table is created if the launch file has none).
+    /// GNSS fixes for the aiding stage: an RTKLIB `.pos` solution file or NMEA 0183 sentences,
+    /// or `sim` (fixes of the simulator's truth; `aiding.gnss_sim` sets the receiver) (sets
+    /// `aiding.gnss`; the `[aiding]` table is created if the launch file has none).
     #[arg(long, value_name = "FILE", help_heading = "Aided navigation")]
     pub gnss: Option<PathBuf>,
     /// Format of --gnss: rtklib-pos or nmea [default: from the content].
@@ -70,10 +71,13 @@ impl AidingArgs {
     pub fn overrides(&self) -> Result<Vec<String>, String> {
         let mut set = Vec::new();
         if let Some(g) = &self.gnss {
-            if !g.is_file() {
+            if g.as_os_str() == "sim" {
+                set.push("aiding.gnss=\"sim\"".into());
+            } else if !g.is_file() {
                 return Err(format!("--gnss {}: no such file", g.display()));
+            } else {
+                set.push(format!("aiding.gnss={}", absolute(g)));
             }
-            set.push(format!("aiding.gnss={}", absolute(g)));
         }
         if let Some(f) = &self.gnss_format {
             set.push(format!("aiding.gnss_format={}", quoted(f)));
@@ -110,7 +114,7 @@ impl AidingArgs {
     pub fn to_args(&self) -> Vec<String> {
         let mut a = Vec::new();
         if let Some(g) = &self.gnss {
-            let abs = if g.is_absolute() {
+            let abs = if g.is_absolute() || g.as_os_str() == "sim" {
                 g.clone()
             } else {
                 std::env::current_dir().unwrap_or_default().join(g)

@@ -114,6 +114,7 @@ fn signal(pid: u32, sig: i32) {
 
 /// A fault due at a moment of a run.
 struct Planned {
+    /// After the data began to flow (the run's first persisted cut).
     at: Duration,
     fault: Fault,
     stage_pick: u64,
@@ -151,6 +152,7 @@ fn one_run(
     let mut faults = Vec::new();
     let mut max_shm = 0;
     let mut last_sample = Instant::now() - Duration::from_secs(1);
+    let mut flowing: Option<Instant> = None;
     plan.sort_by_key(|p| p.at);
     let mut plan = std::collections::VecDeque::from(plan);
     let status = loop {
@@ -166,7 +168,15 @@ fn one_run(
                 true
             }
         });
-        if plan.front().is_some_and(|p| started.elapsed() >= p.at) {
+        // The data flows once the first cut is persisted: faults are timed from there, so
+        // that a slow start-up (a loaded machine) never puts one into the start-up.
+        if flowing.is_none() && out.join("state").join("resume.state").exists() {
+            flowing = Some(now);
+        }
+        if plan
+            .front()
+            .is_some_and(|p| flowing.is_some_and(|f| now >= f + p.at))
+        {
             let p = plan.pop_front().expect("checked");
             let stages = stages_of(domain);
             if !stages.is_empty() {
@@ -300,14 +310,13 @@ pub fn soak(args: SoakArgs) -> Result<(), crate::Failure> {
         args.duration.is_none().then_some(u64::from(args.runs)),
         "runs",
     );
-    // Faults fall while the data flows: a stage that dies during start-up ends the run as a
-    // set-up failure (README "Recovery"). The summary's wall time is that of the data; the
-    // rest of the clean run's is start-up (and the short shutdown).
+    // Faults fall while the data flows, timed from its start in each run: a stage that dies
+    // during start-up ends the run as a set-up failure (README "Recovery"). The summary's
+    // wall time is that of the data.
     let data_s = clean.summary["wall_s"]
         .as_f64()
         .unwrap_or(clean.wall_s)
         .clamp(0.0, clean.wall_s);
-    let startup_s = clean.wall_s - data_s;
     let started = Instant::now();
     let mut results = Vec::new();
     let mut i = 0u32;
@@ -322,7 +331,7 @@ pub fn soak(args: SoakArgs) -> Result<(), crate::Failure> {
         i += 1;
         let plan = (0..args.faults_per_run)
             .map(|_| Planned {
-                at: Duration::from_secs_f64(startup_s + data_s * rng.random_range(0.1..0.85)),
+                at: Duration::from_secs_f64(data_s * rng.random_range(0.1..0.85)),
                 fault: args.faults[rng.random_range(0..args.faults.len())],
                 stage_pick: rng.random(),
                 stop_for: Duration::from_secs_f64(rng.random_range(0.5..5.0)),

@@ -106,7 +106,10 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
             let report = crate::live::error_report_path(&rt.domain);
             a.extend(["--error-report".into(), report.display().to_string()]);
             if let Some(aid) = &plan.aiding {
-                a.extend(["--gnss".into(), aid.gnss.display().to_string()]);
+                match &aid.gnss_sim {
+                    Some(json) => a.extend(["--gnss-sim".into(), json.clone()]),
+                    None => a.extend(["--gnss".into(), aid.gnss.display().to_string()]),
+                }
                 if let Some(f) = &aid.gnss_format {
                     a.extend(["--gnss-format".into(), f.clone()]);
                 }
@@ -196,7 +199,19 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
         }
         _ => {}
     }
-    a.extend(plan.stages[name].args.iter().cloned());
+    let own = plan.stages[name].args.iter().cloned();
+    if name == "alignment" && matches!(plan.mode_plan.heading, HeadingPlan::Gnss { .. }) {
+        // heading = "gnss" is the GNSS aligner's: an `--aligner` of the launch file (the
+        // default file's "loop") gives way to it.
+        let mut skip = false;
+        a.extend(own.filter(|x| {
+            let drop = skip || x == "--aligner" || x.starts_with("--aligner=");
+            skip = x == "--aligner";
+            !drop
+        }));
+    } else {
+        a.extend(own);
+    }
     a
 }
 
