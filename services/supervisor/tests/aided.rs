@@ -249,3 +249,48 @@ fn an_aided_run_gives_the_same_bytes_in_process_paced_and_with_the_aiding_stage_
     );
     assert_clean(&domain);
 }
+
+#[test]
+fn an_aided_recording_replays_to_the_same_bytes_and_simulated_gnss_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let (first, again) = (dir.path().join("first"), dir.path().join("again"));
+    let mcap = dir.path().join("drive.mcap");
+    let mcap_s = mcap.display().to_string();
+    {
+        let domain = unique_domain("driverec");
+        let _g = DomainGuard(domain.clone());
+        run_drive(&domain, &first, &["--record", &mcap_s]);
+        assert_clean(&domain);
+    }
+    let domain = unique_domain("driverep");
+    let _g = DomainGuard(domain.clone());
+    let again_s = again.display().to_string();
+    run_ok(&domain, &["replay", &mcap_s, "--out", &again_s]);
+    assert!(
+        std::fs::read(first.join("solution.csv")).unwrap()
+            == std::fs::read(again.join("solution.csv")).unwrap(),
+        "the replay differs (kept in {})",
+        dir.path().display()
+    );
+    assert_clean(&domain);
+
+    // A run with simulated GNSS: its recording is refused by name.
+    let sim_mcap = dir.path().join("sim.mcap");
+    let sim_s = sim_mcap.display().to_string();
+    let sim_out = dir.path().join("sim").display().to_string();
+    let domain = unique_domain("simrec");
+    let _g2 = DomainGuard(domain.clone());
+    let mut args = vec![
+        "run", "--out", &sim_out, "--record", &sim_s, "--gnss", "sim",
+    ];
+    args.extend(FAST);
+    run_ok(&domain, &args);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_ins"))
+        .args(["replay", &sim_s])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("simulated GNSS"), "{err}");
+    assert_clean(&domain);
+}

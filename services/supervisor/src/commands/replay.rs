@@ -64,6 +64,19 @@ pub fn replay_text(stored: &StoredRun, recording: &Path, realtime: bool) -> Resu
             Some(_) => Err(format!("{}: `{key}` is not a table", stored.origin)),
         }
     };
+    let simulated_gnss = doc
+        .get("aiding")
+        .and_then(|a| a.get("gnss"))
+        .and_then(toml::Value::as_str)
+        == Some("sim");
+    if simulated_gnss {
+        // The simulated receiver needs the simulator's truth, which a recording does not hold.
+        return Err(format!(
+            "{}: the run had simulated GNSS (aiding.gnss = \"sim\"), which the recording does \
+             not carry; run it again with `ins run` and the same options instead",
+            recording.display()
+        ));
+    }
     let mut source = table(&mut doc, "source")?;
     let aided = source.contains_key("baro");
     for key in ["path", "format", "baro", "speed", "realtime"] {
