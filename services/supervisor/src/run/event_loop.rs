@@ -335,7 +335,8 @@ impl<'a> Supervisor<'a> {
                     "alignment" => aligning,
                     // It keeps no state of its own (its figures come with the heartbeats).
                     "health" => false,
-                    "attitude" | "navigation" => nav_start.is_some_and(|st| next > st),
+                    // The aiding stage, too, keeps state only from the Navigate command on.
+                    "attitude" | "navigation" | "aiding" => nav_start.is_some_and(|st| next > st),
                     _ => true,
                 })
                 .cloned()
