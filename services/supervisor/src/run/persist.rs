@@ -32,6 +32,8 @@ const FORMAT: u64 = fnv1a("ins::supervisor-state/v1");
 const PERSIST_EVERY: Duration = Duration::from_secs(1);
 /// Cuts kept in memory while waiting for the stages' checkpoints.
 const KEEP: usize = 64;
+/// Checkpoints kept per stage for the cuts (see [`CutStore`]'s `history`).
+const KEEP_CHECKPOINTS: usize = 512;
 
 /// A wire value inside a serde state (its bytes; same build, see the file's fingerprint).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -170,7 +172,10 @@ fn write_resume(state_dir: &Path, state: &ResumeState) -> Result<(), String> {
 pub struct CutStore {
     dir: PathBuf,
     snapshots: VecDeque<Snapshot>,
-    history: BTreeMap<String, VecDeque<Box<Checkpoint>>>,
+    /// Per stage, the newest checkpoints as the state file holds them (`imu_seq`, bytes):
+    /// compact, so that the window covers how far the driver runs ahead of the supervisor's
+    /// rows at full speed (thousands of samples, hundreds of cuts at 0.25 s).
+    history: BTreeMap<String, VecDeque<(u64, Vec<u8>)>>,
     last_persist: Option<Instant>,
     persisted: Option<u64>,
 }
@@ -193,8 +198,8 @@ impl CutStore {
             .history
             .entry(cp.instance_name().to_string())
             .or_default();
-        h.push_back(Box::new(*cp));
-        if h.len() > KEEP {
+        h.push_back((cp.header.imu_seq, state_file::checkpoint_to_bytes(cp)));
+        if h.len() > KEEP_CHECKPOINTS {
             h.pop_front();
         }
     }
@@ -225,7 +230,7 @@ impl CutStore {
             active(s.next_seq).iter().all(|name| {
                 self.history
                     .get(name)
-                    .is_some_and(|h| h.iter().any(|c| c.header.imu_seq == s.next_seq))
+                    .is_some_and(|h| h.iter().any(|(seq, _)| *seq == s.next_seq))
             })
         });
         let Some(snap) = complete.cloned() else {
@@ -238,12 +243,12 @@ impl CutStore {
         let checkpoints = active(snap.next_seq)
             .into_iter()
             .filter_map(|name| {
-                let cp = self
+                let (_, bytes) = self
                     .history
                     .get(&name)?
                     .iter()
-                    .find(|c| c.header.imu_seq == snap.next_seq)?;
-                Some((name, state_file::checkpoint_to_bytes(cp)))
+                    .find(|(seq, _)| *seq == snap.next_seq)?;
+                Some((name, bytes.clone()))
             })
             .collect();
         let next = snap.next_seq;
@@ -259,7 +264,7 @@ impl CutStore {
         self.last_persist = Some(Instant::now());
         self.snapshots.retain(|s| s.next_seq > next);
         for h in self.history.values_mut() {
-            while h.len() > 1 && h.front().is_some_and(|c| c.header.imu_seq < next) {
+            while h.len() > 1 && h.front().is_some_and(|(seq, _)| *seq < next) {
                 h.pop_front();
             }
         }
