@@ -518,6 +518,11 @@ proptest! {
                 out.push(r.expect("no configuration error"));
             }
         }
+        // The end: a frame whose damaged length claimed the last frames gives them back.
+        dec.finish();
+        while let Some(r) = dec.next_record() {
+            out.push(r.expect("no configuration error"));
+        }
         // Every sample is the clean one of its sensor time (the gap flag aside), in order;
         // the numbers count from the first sample that came through.
         let mut seqs = Vec::new();
@@ -558,5 +563,6 @@ fn an_impossible_length_is_skipped_without_waiting_for_its_bytes() {
     let f = enc.frame(&recs[0]);
     assert!(decode_all(&mut dec, &f[..f.len() - 1]).is_empty());
     dec.finish();
+    assert!(decode_all(&mut dec, &[]).is_empty());
     assert_eq!(dec.counters().bytes_skipped, (f.len() - 1) as u64);
 }

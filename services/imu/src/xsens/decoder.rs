@@ -143,7 +143,8 @@ impl Decoder {
         self.reader.push(bytes);
     }
 
-    /// Counts the bytes of an incomplete frame still held as skipped (the input ended).
+    /// The input ended: an incomplete frame held is given up; [`Self::next_record`] then gives
+    /// the complete frames it may have hidden and counts the rest as skipped.
     pub fn finish(&mut self) {
         self.reader.finish();
     }

@@ -40,6 +40,9 @@ pub struct FrameReader {
     start: usize,
     /// Bytes are being skipped (one resynchronization in progress).
     skipping: bool,
+    /// The input ended ([`FrameReader::finish`]): an incomplete frame will never complete, so
+    /// its preamble is skipped and the bytes after it are searched for frames.
+    finished: bool,
     /// The framing counters (`frames` and `gaps` are the decoder's).
     counters: Counters,
 }
@@ -52,6 +55,14 @@ impl FrameReader {
 
     /// Appends bytes read from the port.
     pub fn push(&mut self, bytes: &[u8]) {
+        if std::mem::take(&mut self.finished) {
+            // What the ended input left is not continued by the new bytes.
+            let n = self.pending();
+            if n > 0 {
+                self.skip(n, false);
+                self.start = self.buf.len();
+            }
+        }
         if self.start > 0 && self.start == self.buf.len() {
             self.buf.clear();
             self.start = 0;
@@ -81,13 +92,11 @@ impl FrameReader {
         self.buf.len() - self.start
     }
 
-    /// Counts the bytes still held as skipped (the input ended inside them).
+    /// The input ended: an incomplete frame held is given up. The next [`Self::next_frame`]
+    /// calls look for complete frames after its preamble (a damaged length byte can claim the
+    /// frames behind it) and count the rest as skipped; so does the next [`Self::push`].
     pub fn finish(&mut self) {
-        let n = self.pending();
-        if n > 0 {
-            self.skip(n, false);
-            self.start = self.buf.len();
-        }
+        self.finished = true;
     }
 
     fn skip(&mut self, n: usize, checksum_error: bool) {
@@ -119,7 +128,13 @@ impl FrameReader {
                 continue;
             }
             match scan(rest) {
-                Scan::Incomplete => return None,
+                Scan::Incomplete if !self.finished => return None,
+                Scan::Incomplete => {
+                    // A frame whose length ran past the end (a damaged length byte) may hide
+                    // complete frames: look after its preamble.
+                    self.skip(1, false);
+                    self.start += 1;
+                }
                 Scan::Skip { checksum_error } => {
                     self.skip(1, checksum_error);
                     self.start += 1;
