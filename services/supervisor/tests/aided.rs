@@ -294,4 +294,3 @@ fn an_aided_recording_replays_to_the_same_bytes_and_simulated_gnss_is_refused() 
     assert!(err.contains("simulated GNSS"), "{err}");
     assert_clean(&domain);
 }
-
