@@ -5,6 +5,17 @@ use crate::launch::{HeadingPlan, LaunchPlan, SourcePlan};
 
 /// The arguments the supervisor gives a stage.
 pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String> {
+    let mut a = common_args(plan, name);
+    match name {
+        "driver" => driver_args(plan, active, &mut a),
+        other => stage_specific_args(plan, other, &mut a),
+    }
+    launch_file_args(plan, name, &mut a);
+    a
+}
+
+/// What every stage takes: domain, instance, heartbeat, limits, logging, batching.
+fn common_args(plan: &LaunchPlan, name: &str) -> Vec<String> {
     let rt = &plan.runtime;
     let mut a: Vec<String> = vec![
         "--domain".into(),
@@ -34,114 +45,125 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
         ins_messages::topics::DATA_BATCH
     };
     a.extend(["--batch".into(), batch.to_string()]);
+    a
+}
+
+/// `--lat --lon --height` of the site.
+fn site(plan: &LaunchPlan, a: &mut Vec<String>) {
     let (lat, lon, h) = plan.site;
-    let site = |a: &mut Vec<String>| {
-        a.extend([
-            "--lat".into(),
-            lat.to_string(),
-            "--lon".into(),
-            lon.to_string(),
-            "--height".into(),
-            h.to_string(),
-        ]);
-    };
-    match name {
-        "driver" => {
-            match &plan.source {
-                SourcePlan::Sim {
-                    scenario,
-                    grade,
-                    duration_s,
-                    rate_hz,
-                    attitude_deg,
-                    seed,
-                } => {
-                    a.extend(["--sim".into(), scenario.clone()]);
-                    site(&mut a);
-                    a.extend([
-                        "--attitude".into(),
-                        format!(
-                            "{},{},{}",
-                            attitude_deg[0], attitude_deg[1], attitude_deg[2]
-                        ),
-                        "--duration-s".into(),
-                        duration_s.to_string(),
-                        "--rate-hz".into(),
-                        rate_hz.to_string(),
-                        "--grade".into(),
-                        grade.clone(),
-                        "--seed".into(),
-                        seed.to_string(),
-                    ]);
-                }
-                SourcePlan::Recording { path } => {
-                    a.extend(["--recording".into(), path.display().to_string()]);
-                }
-                SourcePlan::Replay {
-                    path,
-                    format,
-                    columns,
-                } => {
-                    a.extend(["--imu".into(), path.display().to_string()]);
-                    if let Some(f) = format {
-                        a.extend(["--imu-format".into(), f.clone()]);
-                    }
-                    if let Some(c) = columns {
-                        a.extend(["--imu-columns".into(), c.clone()]);
-                    }
-                }
-                SourcePlan::Live(live) => {
-                    let report = crate::live::report_path(&rt.domain);
-                    a.extend(crate::live::driver_args(live, &report));
-                    // A silence the health stage finds is a pause the driver says.
-                    a.extend([
-                        "--paused-after-ms".into(),
-                        plan.mode_plan.imu_stopped_ms.to_string(),
-                    ]);
-                }
-            }
-            if let Some(b) = &plan.baro {
-                a.extend(["--baro".into(), b.display().to_string()]);
-            }
-            let report = crate::live::error_report_path(&rt.domain);
-            a.extend(["--error-report".into(), report.display().to_string()]);
-            if let Some(aid) = &plan.aiding {
-                match &aid.gnss_sim {
-                    Some(json) => a.extend(["--gnss-sim".into(), json.clone()]),
-                    None => a.extend(["--gnss".into(), aid.gnss.display().to_string()]),
-                }
-                if let Some(f) = &aid.gnss_format {
-                    a.extend(["--gnss-format".into(), f.clone()]);
-                }
-                if !aid.outages.is_empty() {
-                    let list: Vec<String> = aid
-                        .outages
-                        .iter()
-                        .map(|o| format!("{}:{}", o[0], o[1]))
-                        .collect();
-                    a.extend(["--gnss-outages".into(), list.join(",")]);
-                }
-                if aid.time_offset_s != 0.0 {
-                    a.extend(["--gnss-time-offset-s".into(), aid.time_offset_s.to_string()]);
-                }
-            }
-            if let Some(s) = plan.speed {
-                a.extend(["--speed".into(), s.to_string()]);
-            }
+    a.extend([
+        "--lat".into(),
+        lat.to_string(),
+        "--lon".into(),
+        lon.to_string(),
+        "--height".into(),
+        h.to_string(),
+    ]);
+}
+
+/// The driver's source, pacing, aiding inputs and the instances it waits for.
+fn driver_args(plan: &LaunchPlan, active: &[&str], a: &mut Vec<String>) {
+    let rt = &plan.runtime;
+    match &plan.source {
+        SourcePlan::Sim {
+            scenario,
+            grade,
+            duration_s,
+            rate_hz,
+            attitude_deg,
+            seed,
+        } => {
+            a.extend(["--sim".into(), scenario.clone()]);
+            site(plan, a);
             a.extend([
-                "--checkpoint-s".into(),
-                plan.mode_plan.checkpoint_s.to_string(),
+                "--attitude".into(),
+                format!(
+                    "{},{},{}",
+                    attitude_deg[0], attitude_deg[1], attitude_deg[2]
+                ),
+                "--duration-s".into(),
+                duration_s.to_string(),
+                "--rate-hz".into(),
+                rate_hz.to_string(),
+                "--grade".into(),
+                grade.clone(),
+                "--seed".into(),
+                seed.to_string(),
             ]);
-            let mut ready: Vec<String> = active
-                .iter()
-                .filter(|s| **s != "driver")
-                .map(|s| s.to_string())
-                .collect();
-            ready.push("supervisor".into());
-            a.extend(["--wait-ready".into(), ready.join(",")]);
         }
+        SourcePlan::Recording { path } => {
+            a.extend(["--recording".into(), path.display().to_string()]);
+        }
+        SourcePlan::Replay {
+            path,
+            format,
+            columns,
+        } => {
+            a.extend(["--imu".into(), path.display().to_string()]);
+            if let Some(f) = format {
+                a.extend(["--imu-format".into(), f.clone()]);
+            }
+            if let Some(c) = columns {
+                a.extend(["--imu-columns".into(), c.clone()]);
+            }
+        }
+        SourcePlan::Live(live) => {
+            let report = crate::live::report_path(&rt.domain);
+            a.extend(crate::live::driver_args(live, &report));
+            // A silence the health stage finds is a pause the driver says.
+            a.extend([
+                "--paused-after-ms".into(),
+                plan.mode_plan.imu_stopped_ms.to_string(),
+            ]);
+        }
+    }
+    if let Some(b) = &plan.baro {
+        a.extend(["--baro".into(), b.display().to_string()]);
+    }
+    let report = crate::live::error_report_path(&rt.domain);
+    a.extend(["--error-report".into(), report.display().to_string()]);
+    if let Some(aid) = &plan.aiding {
+        match &aid.gnss_sim {
+            Some(json) => a.extend(["--gnss-sim".into(), json.clone()]),
+            None => a.extend(["--gnss".into(), aid.gnss.display().to_string()]),
+        }
+        if let Some(f) = &aid.gnss_format {
+            a.extend(["--gnss-format".into(), f.clone()]);
+        }
+        if !aid.outages.is_empty() {
+            let list: Vec<String> = aid
+                .outages
+                .iter()
+                .map(|o| format!("{}:{}", o[0], o[1]))
+                .collect();
+            a.extend(["--gnss-outages".into(), list.join(",")]);
+        }
+        if aid.time_offset_s != 0.0 {
+            a.extend(["--gnss-time-offset-s".into(), aid.time_offset_s.to_string()]);
+        }
+    }
+    if let Some(s) = plan.speed {
+        a.extend(["--speed".into(), s.to_string()]);
+    }
+    a.extend([
+        "--checkpoint-s".into(),
+        plan.mode_plan.checkpoint_s.to_string(),
+    ]);
+    let mut ready: Vec<String> = active
+        .iter()
+        .filter(|s| **s != "driver")
+        .map(|s| s.to_string())
+        .collect();
+    ready.push("supervisor".into());
+    a.extend(["--wait-ready".into(), ready.join(",")]);
+}
+
+/// The options of the stages other than the driver.
+fn stage_specific_args(plan: &LaunchPlan, name: &str, a: &mut Vec<String>) {
+    let rt = &plan.runtime;
+    match name {
         "alignment" => {
-            site(&mut a);
+            site(plan, a);
             a.extend([
                 "--checkpoint-s".into(),
                 plan.mode_plan.checkpoint_s.to_string(),
@@ -199,6 +221,10 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
         }
         _ => {}
     }
+}
+
+/// The launch file's own `args` of the stage, after the supervisor's.
+fn launch_file_args(plan: &LaunchPlan, name: &str, a: &mut Vec<String>) {
     let own = plan.stages[name].args.iter().cloned();
     if name == "alignment" && matches!(plan.mode_plan.heading, HeadingPlan::Gnss { .. }) {
         // heading = "gnss" is the GNSS aligner's: an `--aligner` of the launch file (the
@@ -212,7 +238,6 @@ pub fn stage_args(plan: &LaunchPlan, name: &str, active: &[&str]) -> Vec<String>
     } else {
         a.extend(own);
     }
-    a
 }
 
 #[cfg(test)]
